@@ -1,0 +1,59 @@
+# lerobot-refertrack: setup, tests, lint, benchmarks and the demo.
+VENV        ?= .venv
+PY          := $(VENV)/bin/python
+STAMP       := $(VENV)/.installed
+TRACKERS    ?= trackers==2.6.1
+export HF_HUB_OFFLINE       := 1
+export YOLO_OFFLINE         := 1
+export YOLO_AUTOINSTALL     := false
+export YOLO_CONFIG_DIR      := $(CURDIR)/.cache/ultralytics
+export MUJOCO_GL            ?= egl
+export PYOPENGL_PLATFORM    ?= egl
+export TOKENIZERS_PARALLELISM := false
+
+# A Python >= 3.12 on PATH, else the newest 3.12+ under pyenv.
+FIND_PY = for c in python3.13 python3.12 python3; do \
+	  p=$$(command -v $$c 2>/dev/null) && $$p -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null && { echo $$p; exit 0; }; \
+	done; \
+	root=$$(pyenv root 2>/dev/null || echo $$HOME/.pyenv); \
+	for p in $$(ls -d $$root/versions/3.1[2-9]*/bin/python3 2>/dev/null | sort -rV); do \
+	  $$p -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null && { echo $$p; exit 0; }; \
+	done; exit 1
+
+.PHONY: setup test test-all lint format bench demo clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@PYBIN=$$($(FIND_PY)) || { echo "error: lerobot 0.6 needs Python >= 3.12; none found on PATH or under pyenv (\$$(pyenv root)/versions/3.12*). Install one, e.g. 'pyenv install 3.12'." >&2; exit 1; }; \
+	echo "using $$PYBIN"; \
+	[ -x $(PY) ] || $$PYBIN -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[dev,serve]"
+	@# trackers (Apache-2.0 ByteTrack) asks for opencv-python 5.x, which clobbers lerobot's opencv-python-headless 4.x.
+	@# Its other requirements are in our own dependencies, so it is installed without its own.
+	$(PY) -m pip install -q --no-deps "$(TRACKERS)"
+	$(PY) -c "import cv2, trackers, lerobot_policy_refertrack; assert hasattr(cv2, 'HOGDescriptor'), cv2.__version__"
+	@touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q -m ""
+
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+
+format: $(STAMP)
+	$(PY) -m ruff format .
+	$(PY) -m ruff check --fix .
+
+bench: $(STAMP)
+	$(VENV)/bin/refertrack-bench policy
+	$(VENV)/bin/refertrack-bench sim
+	$(VENV)/bin/refertrack-bench data
+
+clean:
+	rm -rf $(VENV) .cache .pytest_cache build *.egg-info

@@ -1,8 +1,7 @@
 """The dataset feature schema: the one contract between the simulator, the data tools and the policy.
 
 Pure Python (no torch, no numpy), so the simulator can import it. Every key the policy reads, the collector writes
-and the
-the env emits is named here, with its shape, dtype and unit.
+and the env emits is named here, with its shape, dtype and unit.
 
 Conventions
 - Boxes are normalized ``xyxy`` in [0, 1] of the image width/height; an all-zero row means "padding" or "not seen".

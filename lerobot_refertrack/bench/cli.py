@@ -1,0 +1,25 @@
+"""``refertrack-bench {policy,sim,data} [args...]``: dispatches to ``lerobot_refertrack.bench.<name>.main(argv)``."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHES = {
+    "policy": "per-step latency of streaming inference, with KV reuse off and history recompute on",
+    "sim": "evt_track env steps per second, at 128 and 384, one env and a vector env of 2",
+    "data": "collection samples/s with 1 and 2 workers, and training-loader samples/s",
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in BENCHES:
+        lines = "\n".join(f"  {k:<8}{v}" for k, v in BENCHES.items())
+        raise SystemExit(f"usage: refertrack-bench {{{','.join(BENCHES)}}} [options]\n{lines}")
+    module = importlib.import_module(f"lerobot_refertrack.bench.{argv[0]}")
+    module.main(argv[1:])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,236 @@
+"""RefertrackConfig: every number of ReferTrack as a documented field, defaulting to the paper's production setup.
+
+``preset="paper"`` (default) is the real-size model: Qwen3-4B, SigLIP so400m + DINO, H=31, K=20, M=8.
+``preset="tiny"`` (``--policy.preset=tiny``) is a from-scratch model that trains on a 2-core CPU: in ``__post_init__``
+every field that still holds its real-size default is replaced by its ``TINY_OVERRIDES`` value, so fields set
+explicitly win and the result round-trips through ``config.json`` (a second ``__post_init__`` changes nothing).
+
+Switches that are ours, beyond the paper (off in the paper preset, on in tiny; see FEASIBILITY.md):
+``catalog_appearance="roi"``, ``refer_readout="pointer"`` and ``aux_attribute_loss_weight > 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamWConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
+
+PRESETS = ("paper", "tiny")
+VISION_BACKBONES = ("hf", "cnn")
+CATALOG_APPEARANCES = ("none", "roi")
+REFER_READOUTS = ("token", "pointer")
+STAGES = (1, 2)
+DTYPES = ("float32", "bfloat16", "float16")
+
+# The tiny preset: replaces fields that still hold their paper default. The vision encoder choice was measured
+# (see the report / README): the CNN learns faster from scratch on CPU than the tiny SigLIP+DINO pair.
+TINY_OVERRIDES: dict[str, object] = {
+    "llm_name_or_path": "",
+    "siglip_name_or_path": "",
+    "dino_name_or_path": "",
+    "vision_backbone": "cnn",
+    "freeze_vision_encoders": False,
+    "model_dtype": "float32",
+    "image_size": 128,
+    "history_len": 8,
+    "num_slots": 8,
+    "max_instruction_tokens": 32,
+    "catalog_appearance": "roi",
+    "refer_readout": "pointer",
+    "aux_attribute_loss_weight": 1.0,
+    "lr_llm": 1e-3,
+    "lr_new": 1e-3,
+    "lr_head": 1e-3,
+    "scheduler_warmup_steps": 50,
+    "scheduler_decay_steps": 5000,
+}
+
+
+@PreTrainedConfig.register_subclass("refertrack")
+@dataclass
+class RefertrackConfig(PreTrainedConfig):
+    """ReferTrack: refer to the target in a catalog of detections with one token, then decode M waypoints."""
+
+    preset: str = "paper"  # "paper" (real size, the defaults below) or "tiny" (CPU, from scratch, see TINY_OVERRIDES)
+
+    # --- models (empty id = build a tiny one from the tiny_* fields, nothing downloaded) ---
+    llm_name_or_path: str = "Qwen/Qwen3-4B"  # Qwen3ForCausalLM hub id or local dir
+    tokenizer_name: str = ""  # tokenizer id or dir; empty = the LLM's (real) or the offline word-level one (tiny)
+    tiny_vocab: list[str] | None = None  # word list of the offline tokenizer; filled from data/tiny_vocab.txt
+    siglip_name_or_path: str = "google/siglip-so400m-patch14-384"  # SiglipVisionModel id or dir (vision_backbone=hf)
+    dino_name_or_path: str = "facebook/dinov2-small"  # DINOv2 or DINOv3 ViT-S/16 id or dir, via AutoModel
+    vision_backbone: str = "hf"  # "hf" = SigLIP + DINO grids concatenated; "cnn" = small CNN (tiny, ours)
+    freeze_vision_encoders: bool = True  # the paper freezes both encoders in both stages
+    model_dtype: str = "bfloat16"  # dtype of the LLM and the encoders; new modules stay float32
+    attn_implementation: str = "sdpa"  # transformers attention kernel for the LLM
+
+    # --- tiny models built from configs ---
+    tiny_llm_hidden_size: int = 128  # tiny Qwen3 width D
+    tiny_llm_layers: int = 4  # tiny Qwen3 decoder layers
+    tiny_llm_heads: int = 4  # tiny Qwen3 attention heads
+    tiny_llm_kv_heads: int = 2  # tiny Qwen3 key/value heads (GQA)
+    tiny_llm_intermediate_size: int = 256  # tiny Qwen3 MLP width
+    tiny_vit_hidden_size: int = 64  # tiny SigLIP width (vision_backbone=hf with empty ids)
+    tiny_dino_hidden_size: int = 32  # tiny DINOv2 width
+    tiny_vit_layers: int = 2  # layers of both tiny ViTs
+    tiny_vit_heads: int = 2  # heads of both tiny ViTs
+    tiny_vit_patch_size: int = 16  # patch size of both tiny ViTs
+    cnn_channels: tuple[int, ...] = (32, 64, 96, 128, 128)  # the 5 conv layers of the CNN encoder
+    cnn_strides: tuple[int, ...] = (2, 2, 2, 1, 1)  # their strides: 128 px -> 16x16 map
+
+    # --- vision ---
+    image_size: int = 384  # frames are padded to a square and resized to this many pixels
+    fine_grid: int = 8  # current frame: fine_grid^2 = 64 tokens
+    coarse_grid: int = 2  # history frames: coarse_grid^2 = 4 tokens each
+    siglip_image_mean: tuple[float, float, float] = (0.5, 0.5, 0.5)  # SigLIP's own input normalization
+    siglip_image_std: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    dino_image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)  # DINO's ImageNet normalization
+    dino_image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    cnn_image_mean: float = 0.5  # CNN input shift
+    cnn_image_std: float = 0.25  # CNN input scale
+    camera_view_angle_deg: float = 0.0  # yaw of the camera in the body frame, fed to the TVI view-angle MLP
+
+    # --- the method ---
+    history_len: int = 31  # H: frames in the window (H-1 history + the current one)
+    num_slots: int = 20  # K: catalog rows; slot K is <NO_EXIST>
+    num_waypoints: int = 8  # M: predicted waypoints (x, y, theta)
+    dt: float = 0.1  # s between commands (10 fps data); waypoints integrate the commands at dt
+    max_instruction_tokens: int = 64  # instructions are left-padded to this; longer ones raise ValueError
+    waypoint_scale: tuple[float, float, float] = (2.0, 1.0, 1.6)  # tanh output scale for x (m), y (m), theta (rad)
+    use_refer_cot: bool = True  # emit the Refer-CoT slot token before <act> (ablation switch)
+    use_tvbi: bool = True  # add P_bbox(referred box) to history indicators (ablation switch)
+    fallback_stop: bool = True  # command zero velocity when the answer is <NO_EXIST>
+    wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
+    wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
+
+    # --- ours, beyond the paper (off here; on in the tiny preset) ---
+    catalog_appearance: str = "none"  # "none" = geometry-only slots (paper); "roi" = + RoI-pooled own features
+    refer_readout: str = "token"  # "token" = LM-head logits over the K+1 slot tokens (paper); "pointer" = q.k scores
+    pointer_dim: int = 128  # query/key width of the pointer readout
+    aux_attribute_loss_weight: float = 0.0  # weight of the target-RoI attribute CE (needs catalog_appearance=roi)
+
+    # --- loss ---
+    waypoint_loss_weight: float = 10.0  # alpha in alpha*MSE(waypoints) + CE(refer) + CE(text)
+    refer_loss_weight: float = 1.0  # weight of CE(refer token)
+    text_loss_weight: float = 1.0  # weight of CE(text), Refer-QA samples only
+
+    # --- training ---
+    stage: int = 2  # 1 = projector only; 2 = everything but the frozen encoders
+    lr_llm: float = 2e-5  # LLM learning rate
+    lr_new: float = 1e-4  # projectors, P_bbox, TVI and other new modules
+    lr_head: float = 2e-4  # planner head (the paper's code; the paper says 1e-4)
+    weight_decay: float = 0.0  # AdamW weight decay
+    grad_clip_norm: float = 1.0  # gradient norm clip
+    scheduler_warmup_steps: int = 500  # linear warm-up steps
+    scheduler_decay_steps: int = 20000  # cosine decay steps (the paper's 20K stage-2 steps)
+    scheduler_decay_lr_ratio: float = 0.1  # final lr as a fraction of each group's peak
+
+    # --- inference (bench switches) ---
+    use_kv_cache: bool = True  # pass 2 feeds only the 3 new tokens on pass 1's cache; False = full recompute
+    recompute_history: bool = False  # True = re-encode all H frames each step (the naive baseline)
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,  # the encoders normalize themselves
+            "STATE": NormalizationMode.IDENTITY,  # the policy ignores the state; catalog/labels are never normalized
+            "ACTION": NormalizationMode.IDENTITY,  # the planner tanh-scales per axis; velocities are integrated
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._choice("preset", PRESETS)
+        if self.preset == "tiny":
+            defaults = {f.name: f.default for f in fields(self) if f.name in TINY_OVERRIDES}
+            for name, value in TINY_OVERRIDES.items():
+                if getattr(self, name) == defaults[name]:
+                    setattr(self, name, value)
+        if not self.tokenizer_source and self.tiny_vocab is None:
+            self.tiny_vocab = default_tiny_vocab()
+        self._choice("vision_backbone", VISION_BACKBONES)
+        self._choice("catalog_appearance", CATALOG_APPEARANCES)
+        self._choice("refer_readout", REFER_READOUTS)
+        self._choice("stage", STAGES)
+        self._choice("model_dtype", DTYPES)
+        for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.coarse_grid < 1 or self.coarse_grid > self.fine_grid:
+            raise ValueError(f"coarse_grid must be in [1, fine_grid={self.fine_grid}], got {self.coarse_grid}")
+        if self.dt <= 0:
+            raise ValueError(f"dt must be > 0 seconds, got {self.dt}")
+        for name in ("wrong_target_rate", "wrong_target_zero_frac"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if len(self.waypoint_scale) != 3 or min(self.waypoint_scale) <= 0:
+            raise ValueError(f"waypoint_scale must be 3 positive numbers (x, y, theta), got {self.waypoint_scale}")
+        if len(self.cnn_channels) != len(self.cnn_strides):
+            raise ValueError(
+                f"cnn_channels and cnn_strides must have the same length, got {self.cnn_channels} / {self.cnn_strides}"
+            )
+        if self.aux_attribute_loss_weight < 0:
+            raise ValueError(f"aux_attribute_loss_weight must be >= 0, got {self.aux_attribute_loss_weight}")
+        if self.aux_attribute_loss_weight > 0 and self.catalog_appearance != "roi":
+            raise ValueError(
+                "aux_attribute_loss_weight > 0 needs catalog_appearance='roi' (the loss reads the target's RoI), "
+                f"got catalog_appearance={self.catalog_appearance!r}"
+            )
+        if self.vision_backbone == "cnn" and self.freeze_vision_encoders:
+            raise ValueError("vision_backbone='cnn' has no pretrained weights: set freeze_vision_encoders=false")
+
+    def _choice(self, name: str, allowed: tuple) -> None:
+        value = getattr(self, name)
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
+
+    # --- LeRobot interface ---
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(-(self.history_len - 1), 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.num_waypoints))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(lr=self.lr_new, weight_decay=self.weight_decay, grad_clip_norm=self.grad_clip_norm)
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+            peak_lr=self.lr_new,
+            decay_lr=self.lr_new * self.scheduler_decay_lr_ratio,
+        )
+
+    def validate_features(self) -> None:
+        if schema.IMAGE_KEY not in self.input_features:
+            raise ValueError(
+                f"refertrack needs the input feature {schema.IMAGE_KEY!r}; got {list(self.input_features)}"
+            )
+        img = self.input_features[schema.IMAGE_KEY]
+        if img.type is not FeatureType.VISUAL:
+            raise ValueError(f"{schema.IMAGE_KEY} must be VISUAL, got {img.type}")
+        boxes = self.input_features.get(schema.CATALOG_BOXES_KEY)
+        if boxes is not None and tuple(boxes.shape) != (self.num_slots, 4):
+            raise ValueError(
+                f"{schema.CATALOG_BOXES_KEY} has shape {tuple(boxes.shape)}, expected (num_slots={self.num_slots}, 4)"
+            )
+        if self.output_features:
+            act = self.output_features.get(schema.ACTION_KEY)
+            if act is None or tuple(act.shape) != (3,):
+                raise ValueError(f"refertrack outputs the (3,) base velocity {schema.ACTION_NAMES}; got {act}")
+
+    @property
+    def tokenizer_source(self) -> str:
+        """The real tokenizer's id/dir, or "" for the offline word-level one."""
+        return self.tokenizer_name or self.llm_name_or_path

@@ -1,0 +1,53 @@
+"""Per-episode streaming state of ``select_action``: the history window of projected coarse tokens and the FIFO of
+referred-target boxes (capacity H-1), filled by the model's own choices.
+
+At the first step the window holds the first frame's tokens repeated with zero boxes ("not seen"), which is exactly
+what training sees at an episode start (LeRobot repeats the first frame and marks it ``_is_pad``; padded frames get
+the zero box). With ``keep_frames`` the raw frames are kept too, for the naive "recompute history" baseline.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class StreamMemory:
+    def __init__(self, history: int, keep_frames: bool = False):
+        self.history = history  # H - 1
+        self.keep_frames = keep_frames
+        self.reset()
+
+    def reset(self) -> None:
+        self.coarse: torch.Tensor | None = None  # (B, H-1, c, D) projected coarse tokens of the history frames
+        self.boxes: torch.Tensor | None = None  # (B, H-1, 4) referred boxes, zeros = not seen
+        self.frames: torch.Tensor | None = None  # (B, H-1, 3, h, w) raw frames (keep_frames only)
+        self.steps = 0
+
+    @property
+    def empty(self) -> bool:
+        return self.coarse is None
+
+    def start(self, coarse_now: torch.Tensor, frame_now: torch.Tensor) -> None:
+        """First step of an episode: the window is the first frame repeated, boxes zero."""
+        b = coarse_now.shape[0]
+        self.coarse = coarse_now.unsqueeze(1).repeat(1, self.history, 1, 1)
+        self.boxes = coarse_now.new_zeros(b, self.history, 4)
+        if self.keep_frames:
+            self.frames = frame_now.unsqueeze(1).repeat(1, self.history, 1, 1, 1)
+
+    def check_batch(self, b: int) -> None:
+        if self.coarse is not None and self.coarse.shape[0] != b:
+            raise ValueError(
+                f"batch size changed mid-episode from {self.coarse.shape[0]} to {b}: call policy.reset() first"
+            )
+
+    def push(self, coarse_now: torch.Tensor, box_now: torch.Tensor, frame_now: torch.Tensor) -> None:
+        """Shift the window by one: drop the oldest frame, append this one with the box the model chose."""
+        if self.history == 0:
+            self.steps += 1
+            return
+        self.coarse = torch.cat([self.coarse[:, 1:], coarse_now.unsqueeze(1)], dim=1)
+        self.boxes = torch.cat([self.boxes[:, 1:], box_now.unsqueeze(1).to(self.boxes.dtype)], dim=1)
+        if self.keep_frames:
+            self.frames = torch.cat([self.frames[:, 1:], frame_now.unsqueeze(1)], dim=1)
+        self.steps += 1

@@ -1,0 +1,493 @@
+"""RefertrackPolicy: refer to the target with one Refer-CoT token, then decode M waypoints.
+
+Read top to bottom:
+1. ``__init__``     the LLM (Qwen3, real by id/dir or tiny from a config), the vision tower, P_bbox (shared by TVBI
+                    and the catalog), the TVI indicator, the refer readout (token or pointer), the planner head.
+2. ``_prefix``      builds pass 1's embeddings from instruction, catalog, history tokens and the current frame.
+3. ``forward``      training: one teacher-forced pass over prefix + [<ped_k>, </reasoning_refer>, <act>];
+                    alpha * MSE(waypoints) [nav] + CE(refer) [all] + CE(text) [Refer-QA] (+ aux attribute CE).
+4. ``select_action`` streaming, B envs, one step: encode this frame once, pass 1 (prefill, KV cache kept) -> slot,
+                    pass 2 (3 new tokens on the cache) -> waypoints -> command waypoint[0] / dt.
+Shapes: B batch, T = H window frames, K slots, D LLM width, C vision channels, M waypoints.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import nn
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
+from lerobot_refertrack.policy.memory import StreamMemory
+from lerobot_refertrack.policy.planner import PlannerHead, first_command, integrate_commands, waypoints_to_commands
+from lerobot_refertrack.policy.sequence import SequenceLayout, build_prefix, positions_from_mask
+from lerobot_refertrack.policy.tokenizer import (
+    ACT,
+    CAT_CLOSE,
+    CAT_OPEN,
+    REFER_CLOSE,
+    REFER_OPEN,
+    VIS_CLOSE,
+    VIS_OPEN,
+    build_tokenizer,
+    encode_instructions,
+    slot_token,
+    special_token_ids,
+)
+from lerobot_refertrack.policy.validation import check_catalog, check_finite
+from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, torch_dtype
+
+LANG_TOKENS_KEY = "observation.language.tokens"  # (B, Li) int64, left-padded instruction ids (the preprocessor's)
+LANG_MASK_KEY = "observation.language.attention_mask"  # (B, Li) 0/1
+NEG = -1e9  # logit of an impossible slot
+
+
+def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
+    """Qwen3ForCausalLM by id/dir, or a tiny one from a Qwen3Config. The embedding is grown if needed, never shrunk."""
+    from transformers import Qwen3Config, Qwen3ForCausalLM
+
+    if config.llm_name_or_path:
+        llm = Qwen3ForCausalLM.from_pretrained(
+            config.llm_name_or_path,
+            dtype=torch_dtype(config.model_dtype),
+            attn_implementation=config.attn_implementation,
+        )
+    else:
+        d, heads = config.tiny_llm_hidden_size, config.tiny_llm_heads
+        cfg = Qwen3Config(
+            vocab_size=vocab_size,
+            hidden_size=d,
+            intermediate_size=config.tiny_llm_intermediate_size,
+            num_hidden_layers=config.tiny_llm_layers,
+            num_attention_heads=heads,
+            num_key_value_heads=config.tiny_llm_kv_heads,
+            head_dim=d // heads,
+            max_position_embeddings=4096,
+            tie_word_embeddings=True,
+        )
+        cfg._attn_implementation = config.attn_implementation
+        llm = Qwen3ForCausalLM(cfg).to(torch_dtype(config.model_dtype))
+    if llm.get_input_embeddings().weight.shape[0] < vocab_size:
+        llm.resize_token_embeddings(vocab_size)
+    return llm
+
+
+class FrameIndicator(nn.Module):
+    """TVI: a learned base + MLP(sin, cos of the view angle) + MLP(time index in the window)."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.base = nn.Parameter(torch.zeros(d))
+        self.angle_mlp = nn.Sequential(nn.Linear(2, d), nn.GELU(), nn.Linear(d, d))
+        self.time_mlp = nn.Sequential(nn.Linear(1, d), nn.GELU(), nn.Linear(d, d))
+
+    def forward(self, time_index: torch.Tensor, angle_rad: float) -> torch.Tensor:
+        """time_index (T,) in [0, 1] -> (T, D)."""
+        a = time_index.new_tensor([math.sin(angle_rad), math.cos(angle_rad)])
+        return self.base + self.angle_mlp(a) + self.time_mlp(time_index.unsqueeze(-1))
+
+
+class RefertrackPolicy(PreTrainedPolicy):
+    config_class = RefertrackConfig
+    name = "refertrack"
+
+    def __init__(self, config: RefertrackConfig, dataset_stats: dict | None = None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        k = config.num_slots
+        self.tokenizer = build_tokenizer(config.tokenizer_source, config.tiny_vocab or [], k)
+        self.token_ids = special_token_ids(self.tokenizer, k)
+        self.llm = build_llm(config, len(self.tokenizer))
+        d = self.llm.config.hidden_size
+        self.d_model = d
+        self.vision = VisionTower(config, d)
+        self.p_bbox = nn.Sequential(nn.Linear(4, d), nn.GELU(), nn.Linear(d, d))  # shared: TVBI + catalog
+        self.tvi = FrameIndicator(d)
+        if config.refer_readout == "pointer":
+            self.pointer_q = nn.Linear(d, config.pointer_dim)
+            self.pointer_k = nn.Linear(d, config.pointer_dim)
+        if config.aux_attribute_loss_weight > 0:
+            self.attr_head = nn.Linear(d, sum(schema.ATTRIBUTE_CARDINALITY))
+        self.planner = PlannerHead(d, config.num_waypoints, tuple(config.waypoint_scale))
+        self.layout = SequenceLayout(
+            instr_len=config.max_instruction_tokens,
+            num_slots=k,
+            history=config.history_len - 1,
+            coarse=config.coarse_grid**2,
+            fine=config.fine_grid**2,
+            refer_cot=config.use_refer_cot,
+        )
+        self.register_buffer(
+            "slot_vocab_ids",
+            torch.tensor([self.token_ids[slot_token(i)] for i in range(k)] + [self.token_ids[schema.NO_EXIST_TOKEN]]),
+            persistent=False,
+        )  # (K+1,) vocabulary ids of <ped_0..K-1>, <NO_EXIST>
+        self._apply_stage()
+        self.memory = StreamMemory(config.history_len - 1, keep_frames=config.recompute_history)
+        self.last_output: dict[str, torch.Tensor] = {}
+
+    def _apply_stage(self) -> None:
+        if self.config.stage == 1:  # projector only
+            self.requires_grad_(False)
+            self.vision.projector.requires_grad_(True)
+
+    # ------------------------------------------------------------------ optimizer
+    def get_optim_params(self) -> list[dict]:
+        groups: dict[str, list] = {"llm": [], "head": [], "new": []}
+        for n, p in self.named_parameters():
+            if not p.requires_grad:
+                continue
+            groups["llm" if n.startswith("llm.") else "head" if n.startswith("planner.") else "new"].append(p)
+        lr = {"llm": self.config.lr_llm, "head": self.config.lr_head, "new": self.config.lr_new}
+        return [{"params": ps, "lr": lr[g]} for g, ps in groups.items() if ps]
+
+    def reset(self) -> None:
+        """New episode: clear the streaming memory (history tokens and the referred-box FIFO)."""
+        self.memory.reset()
+        self.last_output = {}
+
+    # ------------------------------------------------------------------ pieces
+    def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
+        return self.llm.get_input_embeddings()(ids).float()
+
+    def _tok(self, name: str) -> torch.Tensor:
+        dev = self.slot_vocab_ids.device
+        return self._embed_tokens(torch.tensor(self.token_ids[name], device=dev))  # (D,)
+
+    def _instruction(self, batch: dict, b: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, Li) ids and mask: from the preprocessor's keys, else tokenized here from ``task``."""
+        if LANG_TOKENS_KEY in batch:
+            ids, mask = batch[LANG_TOKENS_KEY], batch[LANG_MASK_KEY]
+            if ids.shape[-1] != self.config.max_instruction_tokens:
+                raise ValueError(
+                    f"{LANG_TOKENS_KEY} has length {ids.shape[-1]}, expected {self.config.max_instruction_tokens}"
+                )
+        elif schema.TASK_KEY in batch:
+            task = batch[schema.TASK_KEY]
+            task = [task] * b if isinstance(task, str) else list(task)
+            ids, mask = encode_instructions(self.tokenizer, task, self.config.max_instruction_tokens)
+        else:
+            raise ValueError(f"batch needs the instruction: {schema.TASK_KEY!r} or {LANG_TOKENS_KEY!r}")
+        if ids.shape[0] != b:
+            raise ValueError(f"instruction batch size {ids.shape[0]} != image batch size {b}")
+        dev = self.slot_vocab_ids.device
+        return ids.to(dev).long(), mask.to(dev).long()
+
+    def _time_indicators(self) -> torch.Tensor:
+        h = self.config.history_len
+        t = torch.arange(h, device=self.slot_vocab_ids.device, dtype=torch.float32) / max(h - 1, 1)
+        return self.tvi(t, math.radians(self.config.camera_view_angle_deg))  # (H, D)
+
+    def _prefix(
+        self,
+        ids: torch.Tensor,  # (B, Li)
+        ids_mask: torch.Tensor,  # (B, Li)
+        cat_boxes: torch.Tensor,  # (B, K, 4)
+        cat_valid: torch.Tensor,  # (B, K)
+        cur_fmap: torch.Tensor,  # (B, C, g, g)
+        image_hw: tuple[int, int],
+        hist_coarse: torch.Tensor,  # (B, H-1, c, D)
+        hist_boxes: torch.Tensor,  # (B, H-1, 4)
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Pass 1 embeddings (B, L, D), mask (B, L), and the slots' RoI tokens (B, K, D) or None."""
+        cfg = self.config
+        cat_boxes = cat_boxes * cat_valid.unsqueeze(-1)  # padding rows are zero
+        slot_box = self.p_bbox(cat_boxes)  # (B, K, D)
+        roi = None
+        if cfg.catalog_appearance == "roi":
+            roi = self.vision.roi_tokens(cur_fmap, boxes_to_square(cat_boxes, *image_hw))  # (B, K, D)
+            slot_box = slot_box + roi
+        tvi = self._time_indicators()  # (H, D)
+        hist_ind = tvi[:-1].unsqueeze(0).expand(ids.shape[0], -1, -1)  # (B, H-1, D)
+        if cfg.use_tvbi:
+            hist_ind = hist_ind + self.p_bbox(hist_boxes)  # TVBI = TVI + P_bbox(b_t)
+        tok = {n: self._tok(t) for n, t in (("cat_open", CAT_OPEN), ("cat_close", CAT_CLOSE))}
+        tok |= {n: self._tok(t) for n, t in (("vis_open", VIS_OPEN), ("vis_close", VIS_CLOSE))}
+        slot_emb = self._embed_tokens(self.slot_vocab_ids)  # (K+1, D)
+        embeds, mask = build_prefix(
+            self.layout,
+            instr=self._embed_tokens(ids),
+            instr_mask=ids_mask,
+            tok=tok,
+            slot_id_emb=slot_emb[:-1],
+            slot_box_emb=slot_box,
+            slot_valid=cat_valid,
+            no_exist_emb=slot_emb[-1],
+            hist_indicator=hist_ind,
+            hist_coarse=hist_coarse,
+            cur_indicator=tvi[-1],
+            cur_fine=self.vision.fine_tokens(cur_fmap),
+            last_token=self._tok(REFER_OPEN if cfg.use_refer_cot else ACT),
+        )
+        return embeds, mask, roi
+
+    def _answer(self, slot: torch.Tensor) -> torch.Tensor:
+        """(B,) chosen slot -> (B, 3, D) embeddings of [<ped_k>|<NO_EXIST>, </reasoning_refer>, <act>]."""
+        b = slot.shape[0]
+        ids = torch.stack(
+            [
+                self.slot_vocab_ids[slot],
+                torch.full_like(slot, self.token_ids[REFER_CLOSE]),
+                torch.full_like(slot, self.token_ids[ACT]),
+            ],
+            dim=1,
+        )  # (B, 3)
+        return self._embed_tokens(ids).view(b, 3, -1)
+
+    def _llm(self, embeds, mask, positions, past=None, use_cache=False):
+        """Runs the decoder on embeddings. Returns hidden (B, L_new, D) float32 and the cache."""
+        out = self.llm.model(
+            inputs_embeds=embeds.to(self.llm.dtype),
+            attention_mask=mask,
+            position_ids=positions,
+            past_key_values=past,
+            use_cache=use_cache,
+        )
+        return out.last_hidden_state.float(), out.past_key_values
+
+    def _refer_logits(self, h_query: torch.Tensor, h_prefix: torch.Tensor, cat_valid: torch.Tensor) -> torch.Tensor:
+        """(B, D) at <reasoning_refer>, (B, L, D) prefix hidden states -> (B, K+1) logits, invalid slots at NEG."""
+        if self.config.refer_readout == "token":
+            w = self.llm.get_output_embeddings().weight[self.slot_vocab_ids].float()  # (K+1, D)
+            logits = h_query @ w.T  # the LM-head logits restricted to the slot tokens
+        else:
+            pos = torch.tensor(self.layout.slot_box_positions + [self.layout.no_exist], device=h_prefix.device)
+            keys = self.pointer_k(h_prefix[:, pos])  # (B, K+1, P)
+            q = self.pointer_q(h_query)  # (B, P)
+            logits = torch.einsum("bkp,bp->bk", keys, q) / math.sqrt(q.shape[-1])
+        allowed = torch.cat([cat_valid > 0, torch.ones_like(cat_valid[:, :1], dtype=torch.bool)], dim=1)
+        return logits.masked_fill(~allowed, NEG)
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        cfg = self.config
+        out = self.predict_window(batch, teacher_slot=True)
+        nav = ~out["is_qa"]
+        dev = out["waypoints"].device
+        logs: dict[str, float] = {}
+        loss = torch.zeros((), device=dev)
+
+        # waypoint MSE at <act>, nav samples only; labels integrated from the next M commands
+        actions = batch[schema.ACTION_KEY].float()  # (B, M, 3)
+        if actions.dim() == 2:
+            actions = actions.unsqueeze(1)
+        if actions.shape[1] != cfg.num_waypoints:
+            raise ValueError(f"action has {actions.shape[1]} steps, expected num_waypoints={cfg.num_waypoints}")
+        target_wp = integrate_commands(actions, cfg.dt)  # (B, M, 3)
+        valid_wp = ~batch.get("action_is_pad", torch.zeros(actions.shape[:2], dtype=torch.bool, device=dev))
+        w = (valid_wp & nav.unsqueeze(1)).float().unsqueeze(-1)  # (B, M, 1)
+        mse = ((out["waypoints"] - target_wp) ** 2 * w).sum() / (w.sum() * 3).clamp(min=1)
+        loss = loss + cfg.waypoint_loss_weight * mse
+        logs["loss_waypoint"] = mse.item()
+
+        if cfg.use_refer_cot:
+            ce = F.cross_entropy(out["refer_logits"], out["slot_label"])
+            loss = loss + cfg.refer_loss_weight * ce
+            logs["loss_refer"] = ce.item()
+            logs["refer_acc"] = (out["refer_logits"].argmax(-1) == out["slot_label"]).float().mean().item()
+            # text CE, Refer-QA only: full-vocab LM CE on the answer tokens [<ped_k>|<NO_EXIST>, </reasoning_refer>]
+            qa = out["is_qa"]
+            if qa.any():
+                lm_logits = self.llm.lm_head(out["h_answer"][qa].to(self.llm.dtype)).float()  # (Bq, 2, V)
+                tgt = torch.stack(
+                    [self.slot_vocab_ids[out["slot_label"][qa]], torch.full_like(out["slot_label"][qa], 0)], dim=1
+                )
+                tgt[:, 1] = self.token_ids[REFER_CLOSE]
+                text = F.cross_entropy(lm_logits.flatten(0, 1), tgt.flatten())
+                loss = loss + cfg.text_loss_weight * text
+                logs["loss_text"] = text.item()
+            else:
+                logs["loss_text"] = 0.0
+
+        if cfg.aux_attribute_loss_weight > 0 and schema.TARGET_ATTRS_KEY in batch:
+            attr = self._last(batch[schema.TARGET_ATTRS_KEY], 1).long()  # (B, A)
+            present = out["slot_label"] < cfg.num_slots
+            if present.any():
+                roi_t = out["roi"][present, out["slot_label"][present]]  # (Bp, D) the target's RoI token
+                logits = self.attr_head(roi_t).split(list(schema.ATTRIBUTE_CARDINALITY), dim=-1)
+                labels = attr[present]
+                terms = [
+                    F.cross_entropy(lg, labels[:, i], ignore_index=-1, reduction="sum") for i, lg in enumerate(logits)
+                ]
+                n = (labels >= 0).sum().clamp(min=1)
+                aux = torch.stack(terms).sum() / n
+                loss = loss + cfg.aux_attribute_loss_weight * aux
+                logs["loss_attr"] = aux.item()
+        logs["loss"] = loss.item()
+        return loss, logs
+
+    @staticmethod
+    def _last(x: torch.Tensor, base_ndim: int) -> torch.Tensor:
+        """The current frame of a windowed (B, T, ...) label, or the label itself if it has no time axis."""
+        return x[:, -1] if x.dim() == base_ndim + 2 else x
+
+    def _window(self, batch: dict, key: str, base_ndim: int) -> torch.Tensor:
+        """(B, T, ...) with T == H; a missing time axis is an error naming the key."""
+        x = batch[key]
+        if x.dim() == base_ndim + 1 and self.config.history_len == 1:
+            x = x.unsqueeze(1)
+        if x.dim() != base_ndim + 2 or x.shape[1] != self.config.history_len:
+            raise ValueError(
+                f"{key} must have shape (B, H={self.config.history_len}, ...) in training "
+                f"(observation_delta_indices), got {tuple(x.shape)}"
+            )
+        return x
+
+    def _inject_wrong_targets(self, boxes: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """boxes (B, H-1, 4); cat (B, H-1, K, 4), valid (B, H-1, K). Some seen boxes -> another person's box or 0."""
+        cfg = self.config
+        hit = (torch.rand(boxes.shape[:2], device=boxes.device) < cfg.wrong_target_rate) & (boxes.abs().sum(-1) > 0)
+        if not hit.any():
+            return boxes
+        other = valid.bool() & ((cat - boxes.unsqueeze(2)).abs().sum(-1) > 1e-6)  # (B, H-1, K) other people
+        scores = torch.rand(other.shape, device=boxes.device).masked_fill(~other, -1.0)
+        pick = scores.argmax(-1)  # (B, H-1)
+        wrong = torch.gather(cat, 2, pick[..., None, None].expand(-1, -1, 1, 4)).squeeze(2)  # (B, H-1, 4)
+        zero = (torch.rand(boxes.shape[:2], device=boxes.device) < cfg.wrong_target_zero_frac) | ~other.any(-1)
+        wrong = wrong.masked_fill(zero.unsqueeze(-1), 0.0)
+        return torch.where(hit.unsqueeze(-1), wrong, boxes)
+
+    def predict_window(self, batch: dict[str, torch.Tensor], teacher_slot: bool = True) -> dict[str, torch.Tensor]:
+        """The batched pass over a training window. Slot in the action pass: the label (teacher forcing)."""
+        cfg = self.config
+        images = self._window(batch, schema.IMAGE_KEY, 3).float()  # (B, T, 3, h, w)
+        check_finite(images, schema.IMAGE_KEY)
+        b, t = images.shape[:2]
+        dev = images.device
+        cat_all = self._window(batch, schema.CATALOG_BOXES_KEY, 2).float()  # (B, T, K, 4)
+        valid_all = self._window(batch, schema.CATALOG_VALID_KEY, 1).float()  # (B, T, K)
+        check_catalog(cat_all, valid_all, cfg.num_slots, schema.CATALOG_BOXES_KEY)
+        ids, ids_mask = self._instruction(batch, b)
+
+        fmap = self.vision.encode(images.flatten(0, 1))  # (B*T, C, g, g)
+        fmap = fmap.view(b, t, *fmap.shape[1:])  # (B, T, C, g, g)
+        hist_coarse = self.vision.coarse_tokens(fmap[:, :-1].flatten(0, 1)).view(b, t - 1, -1, self.d_model)
+
+        # history target boxes from the labels; padded frames (before the episode start) are "not seen"
+        if schema.TARGET_BOX_KEY in batch:
+            hist_boxes = self._window(batch, schema.TARGET_BOX_KEY, 1).float()[:, :-1]  # (B, H-1, 4)
+            pad = batch.get(f"{schema.TARGET_BOX_KEY}_is_pad", batch.get(f"{schema.IMAGE_KEY}_is_pad"))
+            if pad is not None:
+                hist_boxes = hist_boxes.masked_fill(pad[:, :-1].bool().unsqueeze(-1), 0.0)
+            if self.training and cfg.wrong_target_rate > 0:
+                hist_boxes = self._inject_wrong_targets(hist_boxes, cat_all[:, :-1], valid_all[:, :-1])
+        else:
+            hist_boxes = torch.zeros(b, t - 1, 4, device=dev)
+
+        embeds, mask, roi = self._prefix(
+            ids,
+            ids_mask,
+            cat_all[:, -1],
+            valid_all[:, -1],
+            fmap[:, -1],
+            tuple(images.shape[-2:]),
+            hist_coarse,
+            hist_boxes,
+        )
+        is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
+        if schema.SAMPLE_IS_QA_KEY in batch:
+            is_qa = self._last(batch[schema.SAMPLE_IS_QA_KEY], 1).view(b) > 0.5
+        result = {"is_qa": is_qa, "roi": roi}
+        if not cfg.use_refer_cot:
+            hidden, _ = self._llm(embeds, mask, positions_from_mask(mask))
+            result["waypoints"] = self.planner(hidden[:, -1])
+            return result
+
+        slot_label = self._last(batch[schema.TARGET_SLOT_KEY], 1).view(b).long()  # (B,)
+        if ((slot_label < 0) | (slot_label > cfg.num_slots)).any():
+            raise ValueError(f"{schema.TARGET_SLOT_KEY} must be in [0, K={cfg.num_slots}], got {slot_label.tolist()}")
+        bad = (slot_label < cfg.num_slots) & (
+            valid_all[:, -1].gather(1, slot_label.clamp(max=cfg.num_slots - 1)[:, None])[:, 0] == 0
+        )
+        if bad.any():
+            raise ValueError(
+                f"{schema.TARGET_SLOT_KEY} points at an invalid (padding) catalog row: {slot_label[bad].tolist()}"
+            )
+        full = torch.cat([embeds, self._answer(slot_label)], dim=1)  # (B, L+3, D)
+        full_mask = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
+        hidden, _ = self._llm(full, full_mask, positions_from_mask(full_mask))
+        lp = self.layout.length
+        result["refer_logits"] = self._refer_logits(hidden[:, lp - 1], hidden[:, :lp], valid_all[:, -1])
+        result["waypoints"] = self.planner(hidden[:, -1])  # (B, M, 3)
+        result["h_answer"] = hidden[:, lp - 1 : lp + 1]  # states predicting [<ped_k>, </reasoning_refer>]
+        result["slot_label"] = slot_label
+        return result
+
+    # ------------------------------------------------------------------ streaming inference
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
+        """One streaming step; returns the M commands (B, M, 3) recovered from the waypoints."""
+        waypoints, stop = self._step(batch)
+        cmds = waypoints_to_commands(waypoints, self.config.dt)
+        return cmds.masked_fill(stop[:, None, None], 0.0)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
+        """One streaming step for B envs; returns the (B, 3) base velocity [vx, vy, wz] = waypoint[0] / dt."""
+        waypoints, stop = self._step(batch)
+        return first_command(waypoints, self.config.dt).masked_fill(stop[:, None], 0.0)
+
+    def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.config
+        images = batch[schema.IMAGE_KEY].float()
+        if images.dim() == 3:
+            images = images.unsqueeze(0)
+        if images.dim() != 4 or images.shape[1] != 3:
+            raise ValueError(f"{schema.IMAGE_KEY} must be (B, 3, h, w) at inference, got {tuple(images.shape)}")
+        check_finite(images, schema.IMAGE_KEY)
+        b, dev = images.shape[0], images.device
+        cat = batch[schema.CATALOG_BOXES_KEY].float().to(dev)
+        valid = batch.get(schema.CATALOG_VALID_KEY)
+        valid = (cat.abs().sum(-1) > 0).float() if valid is None else valid.float().to(dev)
+        if cat.dim() == 2:
+            cat, valid = cat.unsqueeze(0), valid.unsqueeze(0)
+        check_catalog(cat, valid, cfg.num_slots, schema.CATALOG_BOXES_KEY)
+        ids, ids_mask = self._instruction(batch, b)
+        self.memory.check_batch(b)
+
+        fmap = self.vision.encode(images)  # (B, C, g, g): this frame, encoded once
+        coarse_now = self.vision.coarse_tokens(fmap)  # (B, c, D), pushed into the window after this step
+        if self.memory.empty:
+            self.memory.start(coarse_now, images)
+        hist_coarse = self.memory.coarse  # (B, H-1, c, D), reused, never recomputed
+        if cfg.recompute_history and self.memory.history > 0:  # naive baseline: re-encode every history frame
+            frames = self.memory.frames.flatten(0, 1)
+            hist_coarse = self.vision.coarse_tokens(self.vision.encode(frames)).view(
+                b, self.memory.history, -1, self.d_model
+            )
+        embeds, mask, _ = self._prefix(
+            ids, ids_mask, cat, valid, fmap, tuple(images.shape[-2:]), hist_coarse, self.memory.boxes
+        )
+        positions = positions_from_mask(mask)
+        k = cfg.num_slots
+        if cfg.use_refer_cot:
+            hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
+            logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
+            slot = logits.argmax(-1)  # (B,)
+            answer = self._answer(slot)  # (B, 3, D)
+            mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
+            if cfg.use_kv_cache:  # pass 2: only the 3 new tokens on the cached prefix
+                pos2 = positions[:, -1:] + torch.arange(1, 4, device=dev)
+                h2, _ = self._llm(answer, mask2, pos2, past=past, use_cache=True)
+            else:  # full recompute of prefix + answer
+                full = torch.cat([embeds, answer], dim=1)
+                h2, _ = self._llm(full, mask2, positions_from_mask(mask2))
+            h_act = h2[:, -1]
+            box = torch.cat([cat, cat.new_zeros(b, 1, 4)], dim=1)[torch.arange(b, device=dev), slot]  # (B, 4)
+        else:
+            hidden, _ = self._llm(embeds, mask, positions)
+            h_act = hidden[:, -1]
+            logits = None
+            slot = torch.full((b,), k, dtype=torch.long, device=dev)
+            box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
+            box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
+        waypoints = self.planner(h_act)  # (B, M, 3)
+        stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
+        self.memory.push(coarse_now, box, images)
+        self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        return waypoints, stop

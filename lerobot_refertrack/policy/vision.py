@@ -1,0 +1,194 @@
+"""Vision: frame encoders (SigLIP + DINO, or a small CNN), grid pooling, RoI pooling and the projector.
+
+Every encoder maps frames (N, 3, h, w) in [0, 1] to a feature grid (N, C, g, g) over the padded square frame; the
+encoders normalize their own inputs. Grid pooling (adaptive average) gives the fine (current) and coarse (history)
+tokens; RoI pooling gives one overlap-weighted feature per box (ours: ``catalog_appearance="roi"``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
+
+_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    return _DTYPES[name]
+
+
+def pad_to_square(images: torch.Tensor) -> torch.Tensor:
+    """(N, 3, h, w) -> (N, 3, s, s), s = max(h, w), zero-padded on the bottom/right (boxes keep their origin)."""
+    h, w = images.shape[-2:]
+    s = max(h, w)
+    if h == w:
+        return images
+    return F.pad(images, (0, s - w, 0, s - h))
+
+
+def boxes_to_square(boxes: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Normalized xyxy boxes of an (h, w) frame -> normalized to the padded (s, s) square. (..., 4)."""
+    s = float(max(h, w))
+    scale = boxes.new_tensor([w / s, h / s, w / s, h / s])
+    return boxes * scale
+
+
+def prepare_frames(images: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, 3, h, w) float [0, 1] -> (N, 3, size, size): pad to a square, then resize (bilinear, antialiased)."""
+    sq = pad_to_square(images)
+    if sq.shape[-1] != size:
+        sq = F.interpolate(sq, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+    return sq
+
+
+class CnnEncoder(nn.Module):
+    """Small CNN (ours, for the tiny from-scratch setup): conv-GroupNorm-GELU layers; 128 px -> 16x16 map."""
+
+    def __init__(self, config: RefertrackConfig):
+        super().__init__()
+        layers, c_in = [], 3
+        for c_out, stride in zip(config.cnn_channels, config.cnn_strides):
+            layers += [
+                nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1),
+                nn.GroupNorm(math.gcd(8, c_out), c_out),
+                nn.GELU(),
+            ]
+            c_in = c_out
+        self.net = nn.Sequential(*layers)
+        self.out_dim = c_in
+        self.mean, self.std = config.cnn_image_mean, config.cnn_image_std
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        return self.net((frames - self.mean) / self.std)  # (N, C, g, g)
+
+
+def _vit_grid(hidden: torch.Tensor, size: int, patch: int) -> torch.Tensor:
+    """(N, L, C) ViT output -> (N, C, g, g), dropping the leading CLS/register tokens."""
+    g = size // patch
+    n_prefix = hidden.shape[1] - g * g
+    if n_prefix < 0:
+        raise ValueError(f"ViT output has {hidden.shape[1]} tokens, fewer than its {g}x{g} patch grid")
+    return hidden[:, n_prefix:].transpose(1, 2).reshape(hidden.shape[0], hidden.shape[2], g, g)
+
+
+class HfEncoder(nn.Module):
+    """SigLIP + DINO (v2 or v3) through transformers, by id/dir, or tiny ones built from configs (empty ids)."""
+
+    def __init__(self, config: RefertrackConfig):
+        super().__init__()
+        from transformers import AutoConfig, AutoModel, Dinov2Config, SiglipVisionConfig, SiglipVisionModel
+
+        dtype = torch_dtype(config.model_dtype)
+        if config.siglip_name_or_path:
+            self.siglip = SiglipVisionModel.from_pretrained(config.siglip_name_or_path, dtype=dtype)
+        else:
+            self.siglip = SiglipVisionModel(
+                SiglipVisionConfig(
+                    hidden_size=config.tiny_vit_hidden_size,
+                    intermediate_size=2 * config.tiny_vit_hidden_size,
+                    num_hidden_layers=config.tiny_vit_layers,
+                    num_attention_heads=config.tiny_vit_heads,
+                    image_size=config.image_size,
+                    patch_size=config.tiny_vit_patch_size,
+                )
+            ).to(dtype)
+        if config.dino_name_or_path:
+            dino_cfg = AutoConfig.from_pretrained(config.dino_name_or_path)
+            self.dino = AutoModel.from_pretrained(config.dino_name_or_path, dtype=dtype)
+        else:
+            dino_cfg = Dinov2Config(
+                hidden_size=config.tiny_dino_hidden_size,
+                intermediate_size=2 * config.tiny_dino_hidden_size,
+                num_hidden_layers=config.tiny_vit_layers,
+                num_attention_heads=config.tiny_vit_heads,
+                image_size=config.image_size,
+                patch_size=config.tiny_vit_patch_size,
+            )
+            self.dino = AutoModel.from_config(dino_cfg).to(dtype)
+        self.size = config.image_size
+        self.siglip_patch = self.siglip.config.patch_size
+        self.dino_patch = dino_cfg.patch_size
+        self.out_dim = self.siglip.config.hidden_size + dino_cfg.hidden_size
+        self.register_buffer("siglip_mean", torch.tensor(config.siglip_image_mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("siglip_std", torch.tensor(config.siglip_image_std).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("dino_mean", torch.tensor(config.dino_image_mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("dino_std", torch.tensor(config.dino_image_std).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        dtype = next(self.siglip.parameters()).dtype
+        x_s = ((frames - self.siglip_mean) / self.siglip_std).to(dtype)
+        x_d = ((frames - self.dino_mean) / self.dino_std).to(dtype)
+        g_s = _vit_grid(self.siglip(pixel_values=x_s).last_hidden_state, self.size, self.siglip_patch)  # (N,Cs,g,g)
+        g_d = _vit_grid(self.dino(pixel_values=x_d).last_hidden_state, self.size, self.dino_patch)  # (N,Cd,g',g')
+        if g_d.shape[-1] != g_s.shape[-1]:
+            g_d = F.interpolate(g_d.float(), size=g_s.shape[-2:], mode="bilinear", align_corners=False)
+        return torch.cat([g_s.float(), g_d.float()], dim=1)  # (N, Cs + Cd, g, g)
+
+
+def grid_pool(fmap: torch.Tensor, grid: int) -> torch.Tensor:
+    """(N, C, g, g) -> (N, grid*grid, C) tokens, row-major, by adaptive average pooling."""
+    return F.adaptive_avg_pool2d(fmap, grid).flatten(2).transpose(1, 2)
+
+
+def roi_pool(fmap: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """Overlap-weighted mean of the grid cells inside each box. fmap (N, C, g, g), boxes (N, K, 4) -> (N, K, C).
+
+    A cell's weight is its intersection area with the box; a zero-area box gets a zero feature.
+    """
+    g = fmap.shape[-1]
+    edges = torch.arange(g + 1, device=fmap.device, dtype=fmap.dtype) / g  # (g+1,)
+    lo, hi = edges[:-1], edges[1:]  # (g,)
+    b = boxes.to(fmap.dtype)
+    ox = (torch.minimum(b[..., 2:3], hi) - torch.maximum(b[..., 0:1], lo)).clamp(min=0)  # (N, K, g)
+    oy = (torch.minimum(b[..., 3:4], hi) - torch.maximum(b[..., 1:2], lo)).clamp(min=0)  # (N, K, g)
+    w = oy[..., :, None] * ox[..., None, :]  # (N, K, g_y, g_x)
+    w = w / w.sum(dim=(-1, -2), keepdim=True).clamp(min=1e-12)
+    return torch.einsum("nkyx,ncyx->nkc", w, fmap)
+
+
+def mlp2(d_in: int, d_out: int) -> nn.Sequential:
+    """The 2-layer projector: LN, Linear, GELU, Linear."""
+    return nn.Sequential(nn.LayerNorm(d_in), nn.Linear(d_in, d_out), nn.GELU(), nn.Linear(d_out, d_out))
+
+
+class VisionTower(nn.Module):
+    """Encoder + grid pooling + projector (+ RoI projector). Frozen encoders run without gradients."""
+
+    def __init__(self, config: RefertrackConfig, d_model: int):
+        super().__init__()
+        self.encoder = CnnEncoder(config) if config.vision_backbone == "cnn" else HfEncoder(config)
+        self.frozen = config.freeze_vision_encoders
+        if self.frozen:
+            self.encoder.requires_grad_(False)
+        self.size, self.fine_grid, self.coarse_grid = config.image_size, config.fine_grid, config.coarse_grid
+        self.projector = mlp2(self.encoder.out_dim, d_model)
+        self.roi_projector = mlp2(self.encoder.out_dim, d_model) if config.catalog_appearance == "roi" else None
+
+    def train(self, mode: bool = True) -> VisionTower:
+        super().train(mode)
+        if self.frozen:
+            self.encoder.eval()
+        return self
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 3, h, w) in [0, 1] -> feature grid (N, C, g, g) float32."""
+        frames = prepare_frames(images.float(), self.size)
+        if self.frozen:
+            with torch.no_grad():
+                return self.encoder(frames).float()
+        return self.encoder(frames).float()
+
+    def fine_tokens(self, fmap: torch.Tensor) -> torch.Tensor:
+        return self.projector(grid_pool(fmap, self.fine_grid))  # (N, 64, D)
+
+    def coarse_tokens(self, fmap: torch.Tensor) -> torch.Tensor:
+        return self.projector(grid_pool(fmap, self.coarse_grid))  # (N, 4, D)
+
+    def roi_tokens(self, fmap: torch.Tensor, boxes_sq: torch.Tensor) -> torch.Tensor:
+        """boxes_sq (N, K, 4) normalized to the padded square -> (N, K, D)."""
+        return self.roi_projector(roi_pool(fmap, boxes_sq))

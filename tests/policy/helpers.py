@@ -1,0 +1,93 @@
+"""Tiny configs and synthetic batches for the policy tests (CPU, small shapes)."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
+
+IMG = 32  # test frames are 32x32 (the CNN maps them to a 4x4 grid)
+INSTRUCTIONS = ["Follow the person wearing a red top and blue pants.", "Track the first person you see"]
+
+
+def tiny_config(**overrides) -> RefertrackConfig:
+    k = overrides.pop("num_slots", 4)
+    base = dict(
+        preset="tiny",
+        device="cpu",
+        num_slots=k,
+        history_len=4,
+        image_size=IMG,
+        max_instruction_tokens=16,
+        fine_grid=4,
+        coarse_grid=2,
+        num_waypoints=4,
+        tiny_llm_hidden_size=32,
+        tiny_llm_layers=2,
+        tiny_llm_heads=2,
+        tiny_llm_kv_heads=1,
+        tiny_llm_intermediate_size=64,
+        cnn_channels=(8, 16, 16, 16, 16),
+        pointer_dim=16,
+        wrong_target_rate=0.0,
+    )
+    base.update(overrides)
+    cfg = RefertrackConfig(**base)
+    cfg.input_features = {
+        schema.IMAGE_KEY: PolicyFeature(type=FeatureType.VISUAL, shape=(3, IMG, IMG)),
+        schema.STATE_KEY: PolicyFeature(type=FeatureType.STATE, shape=(3,)),
+        schema.CATALOG_BOXES_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k, 4)),
+        schema.CATALOG_VALID_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k,)),
+    }
+    cfg.output_features = {schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+    return cfg
+
+
+def random_catalog(gen: torch.Generator, b: int, t: int, k: int, n_valid: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, T, K, 4) boxes with the first n_valid rows real, (B, T, K) valid."""
+    xy = torch.rand(b, t, k, 2, generator=gen) * 0.6
+    wh = 0.1 + torch.rand(b, t, k, 2, generator=gen) * 0.3
+    boxes = torch.cat([xy, xy + wh], dim=-1)
+    valid = torch.zeros(b, t, k)
+    valid[:, :, :n_valid] = 1
+    return boxes * valid.unsqueeze(-1), valid
+
+
+def episode(seed: int, steps: int, b: int, k: int, n_valid: int = 3) -> dict[str, torch.Tensor]:
+    """Per-step streams for B envs: images (S, B, 3, h, w), catalogs (S, B, K, 4)/(S, B, K), slots (S, B)."""
+    gen = torch.Generator().manual_seed(seed)
+    images = torch.rand(steps, b, 3, IMG, IMG, generator=gen)
+    boxes, valid = random_catalog(gen, steps, b, k, n_valid)  # (S, B, K, 4)
+    slots = torch.randint(0, n_valid, (steps, b), generator=gen)
+    return {"images": images, "boxes": boxes, "valid": valid, "slots": slots}
+
+
+def window_batch(ep: dict, step: int, h: int, slots: torch.Tensor, m: int, task: list[str]) -> dict:
+    """The training batch LeRobot would build at ``step``: frames step-H+1..step, the start padded by frame 0.
+
+    slots (S, B): the slot at each step (the model's own choices), giving the history boxes.
+    """
+    idx = [max(step - j, 0) for j in range(h - 1, -1, -1)]
+    pad = torch.tensor([step - j < 0 for j in range(h - 1, -1, -1)])
+    b = ep["images"].shape[1]
+    k = ep["boxes"].shape[2]
+    boxes = ep["boxes"][idx].transpose(0, 1)  # (B, H, K, 4)
+    valid = ep["valid"][idx].transpose(0, 1)
+    sl = slots[idx].transpose(0, 1)  # (B, H)
+    padded = torch.cat([boxes, torch.zeros(b, h, 1, 4)], dim=2)
+    target_box = torch.gather(padded, 2, sl[..., None, None].expand(-1, -1, 1, 4)).squeeze(2)  # (B, H, 4)
+    target_box = torch.where((sl == k).unsqueeze(-1), torch.zeros_like(target_box), target_box)
+    gen = torch.Generator().manual_seed(step)
+    return {
+        schema.IMAGE_KEY: ep["images"][idx].transpose(0, 1),
+        f"{schema.IMAGE_KEY}_is_pad": pad.unsqueeze(0).expand(b, h),
+        schema.CATALOG_BOXES_KEY: boxes,
+        schema.CATALOG_VALID_KEY: valid,
+        schema.TARGET_SLOT_KEY: sl.unsqueeze(-1),
+        schema.TARGET_BOX_KEY: target_box,
+        f"{schema.TARGET_BOX_KEY}_is_pad": pad.unsqueeze(0).expand(b, h),
+        schema.ACTION_KEY: torch.randn(b, m, 3, generator=gen) * 0.3,
+        schema.TASK_KEY: task,
+    }

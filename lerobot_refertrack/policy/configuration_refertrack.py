@@ -1,9 +1,10 @@
 """RefertrackConfig: every number of ReferTrack as a documented field, defaulting to the paper's production setup.
 
 ``preset="paper"`` (default) is the real-size model: Qwen3-4B, SigLIP so400m + DINO, H=31, K=20, M=8.
-``preset="tiny"`` (``--policy.preset=tiny``) is a from-scratch model that trains on a 2-core CPU: in ``__post_init__``
-every field that still holds its real-size default is replaced by its ``TINY_OVERRIDES`` value, so fields set
-explicitly win and the result round-trips through ``config.json`` (a second ``__post_init__`` changes nothing).
+``preset="tiny"`` (``--policy.preset=tiny``) is a from-scratch model that trains on a 2-core CPU. The fields a preset
+decides default to None ("unset"); ``__post_init__`` fills each unset one from ``PAPER_DEFAULTS`` or ``TINY_OVERRIDES``,
+so a field set explicitly always wins (``--policy.preset=tiny --policy.catalog_appearance=none`` works) and the result
+round-trips through ``config.json`` (after the first ``__post_init__`` nothing is unset).
 
 Switches that are ours, beyond the paper (off in the paper preset, on in tiny; see FEASIBILITY.md):
 ``catalog_appearance="roi"``, ``refer_readout="pointer"`` and ``aux_attribute_loss_weight > 0``.
@@ -11,7 +12,7 @@ Switches that are ours, beyond the paper (off in the paper preset, on in tiny; s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
@@ -27,7 +28,28 @@ REFER_READOUTS = ("token", "pointer")
 STAGES = (1, 2)
 DTYPES = ("float32", "bfloat16", "float16")
 
-# The tiny preset: replaces fields that still hold their paper default. The vision encoder choice was measured
+PAPER_DEFAULTS: dict[str, object] = {
+    "llm_name_or_path": "Qwen/Qwen3-4B",
+    "siglip_name_or_path": "google/siglip-so400m-patch14-384",
+    "dino_name_or_path": "facebook/dinov2-small",
+    "vision_backbone": "hf",
+    "freeze_vision_encoders": True,
+    "model_dtype": "bfloat16",
+    "image_size": 384,
+    "history_len": 31,
+    "num_slots": 20,
+    "max_instruction_tokens": 64,
+    "catalog_appearance": "none",
+    "refer_readout": "token",
+    "aux_attribute_loss_weight": 0.0,
+    "lr_llm": 2e-5,
+    "lr_new": 1e-4,
+    "lr_head": 2e-4,
+    "scheduler_warmup_steps": 500,
+    "scheduler_decay_steps": 20000,
+}
+
+# The tiny preset: the values of the unset preset fields. The vision encoder choice was measured
 # (see the report / README): the CNN learns faster from scratch on CPU than the tiny SigLIP+DINO pair.
 TINY_OVERRIDES: dict[str, object] = {
     "llm_name_or_path": "",
@@ -59,14 +81,20 @@ class RefertrackConfig(PreTrainedConfig):
     preset: str = "paper"  # "paper" (real size, the defaults below) or "tiny" (CPU, from scratch, see TINY_OVERRIDES)
 
     # --- models (empty id = build a tiny one from the tiny_* fields, nothing downloaded) ---
-    llm_name_or_path: str = "Qwen/Qwen3-4B"  # Qwen3ForCausalLM hub id or local dir
+    llm_name_or_path: str | None = None  # Qwen3ForCausalLM hub id or local dir [paper: "Qwen/Qwen3-4B"]
     tokenizer_name: str = ""  # tokenizer id or dir; empty = the LLM's (real) or the offline word-level one (tiny)
     tiny_vocab: list[str] | None = None  # word list of the offline tokenizer; filled from data/tiny_vocab.txt
-    siglip_name_or_path: str = "google/siglip-so400m-patch14-384"  # SiglipVisionModel id or dir (vision_backbone=hf)
-    dino_name_or_path: str = "facebook/dinov2-small"  # DINOv2 or DINOv3 ViT-S/16 id or dir, via AutoModel
-    vision_backbone: str = "hf"  # "hf" = SigLIP + DINO grids concatenated; "cnn" = small CNN (tiny, ours)
-    freeze_vision_encoders: bool = True  # the paper freezes both encoders in both stages
-    model_dtype: str = "bfloat16"  # dtype of the LLM and the encoders; new modules stay float32
+    siglip_name_or_path: str | None = (
+        None  # SiglipVisionModel id or dir (vision_backbone=hf) [paper: "google/siglip-so400m-patch14-384"]
+    )
+    dino_name_or_path: str | None = (
+        None  # DINOv2 or DINOv3 ViT-S/16 id or dir, via AutoModel [paper: "facebook/dinov2-small"]
+    )
+    vision_backbone: str | None = (
+        None  # "hf" = SigLIP + DINO grids concatenated; "cnn" = small CNN (tiny, ours) [paper: "hf"]
+    )
+    freeze_vision_encoders: bool | None = None  # the paper freezes both encoders in both stages [paper: True]
+    model_dtype: str | None = None  # dtype of the LLM and the encoders; new modules stay float32 [paper: "bfloat16"]
     attn_implementation: str = "sdpa"  # transformers attention kernel for the LLM
 
     # --- tiny models built from configs ---
@@ -84,7 +112,7 @@ class RefertrackConfig(PreTrainedConfig):
     cnn_strides: tuple[int, ...] = (2, 2, 2, 1, 1)  # their strides: 128 px -> 16x16 map
 
     # --- vision ---
-    image_size: int = 384  # frames are padded to a square and resized to this many pixels
+    image_size: int | None = None  # frames are padded to a square and resized to this many pixels [paper: 384]
     fine_grid: int = 8  # current frame: fine_grid^2 = 64 tokens
     coarse_grid: int = 2  # history frames: coarse_grid^2 = 4 tokens each
     siglip_image_mean: tuple[float, float, float] = (0.5, 0.5, 0.5)  # SigLIP's own input normalization
@@ -96,11 +124,13 @@ class RefertrackConfig(PreTrainedConfig):
     camera_view_angle_deg: float = 0.0  # yaw of the camera in the body frame, fed to the TVI view-angle MLP
 
     # --- the method ---
-    history_len: int = 31  # H: frames in the window (H-1 history + the current one)
-    num_slots: int = 20  # K: catalog rows; slot K is <NO_EXIST>
+    history_len: int | None = None  # H: frames in the window (H-1 history + the current one) [paper: 31]
+    num_slots: int | None = None  # K: catalog rows; slot K is <NO_EXIST> [paper: 20]
     num_waypoints: int = 8  # M: predicted waypoints (x, y, theta)
     dt: float = 0.1  # s between commands (10 fps data); waypoints integrate the commands at dt
-    max_instruction_tokens: int = 64  # instructions are left-padded to this; longer ones raise ValueError
+    max_instruction_tokens: int | None = (
+        None  # instructions are left-padded to this; longer ones raise ValueError [paper: 64]
+    )
     waypoint_scale: tuple[float, float, float] = (2.0, 1.0, 1.6)  # tanh output scale for x (m), y (m), theta (rad)
     use_refer_cot: bool = True  # emit the Refer-CoT slot token before <act> (ablation switch)
     use_tvbi: bool = True  # add P_bbox(referred box) to history indicators (ablation switch)
@@ -109,10 +139,16 @@ class RefertrackConfig(PreTrainedConfig):
     wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
 
     # --- ours, beyond the paper (off here; on in the tiny preset) ---
-    catalog_appearance: str = "none"  # "none" = geometry-only slots (paper); "roi" = + RoI-pooled own features
-    refer_readout: str = "token"  # "token" = LM-head logits over the K+1 slot tokens (paper); "pointer" = q.k scores
+    catalog_appearance: str | None = (
+        None  # "none" = geometry-only slots (paper); "roi" = + RoI-pooled own features [paper: "none"]
+    )
+    refer_readout: str | None = (
+        None  # "token" = LM-head logits over the K+1 slot tokens (paper); "pointer" = q.k scores [paper: "token"]
+    )
     pointer_dim: int = 128  # query/key width of the pointer readout
-    aux_attribute_loss_weight: float = 0.0  # weight of the target-RoI attribute CE (needs catalog_appearance=roi)
+    aux_attribute_loss_weight: float | None = (
+        None  # weight of the target-RoI attribute CE (needs catalog_appearance=roi) [paper: 0.0]
+    )
 
     # --- loss ---
     waypoint_loss_weight: float = 10.0  # alpha in alpha*MSE(waypoints) + CE(refer) + CE(text)
@@ -121,13 +157,13 @@ class RefertrackConfig(PreTrainedConfig):
 
     # --- training ---
     stage: int = 2  # 1 = projector only; 2 = everything but the frozen encoders
-    lr_llm: float = 2e-5  # LLM learning rate
-    lr_new: float = 1e-4  # projectors, P_bbox, TVI and other new modules
-    lr_head: float = 2e-4  # planner head (the paper's code; the paper says 1e-4)
+    lr_llm: float | None = None  # LLM learning rate [paper: 2e-5]
+    lr_new: float | None = None  # projectors, P_bbox, TVI and other new modules [paper: 1e-4]
+    lr_head: float | None = None  # planner head (the paper's code; the paper says 1e-4) [paper: 2e-4]
     weight_decay: float = 0.0  # AdamW weight decay
     grad_clip_norm: float = 1.0  # gradient norm clip
-    scheduler_warmup_steps: int = 500  # linear warm-up steps
-    scheduler_decay_steps: int = 20000  # cosine decay steps (the paper's 20K stage-2 steps)
+    scheduler_warmup_steps: int | None = None  # linear warm-up steps [paper: 500]
+    scheduler_decay_steps: int | None = None  # cosine decay steps (the paper's 20K stage-2 steps) [paper: 20000]
     scheduler_decay_lr_ratio: float = 0.1  # final lr as a fraction of each group's peak
 
     # --- inference (bench switches) ---
@@ -145,11 +181,12 @@ class RefertrackConfig(PreTrainedConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         self._choice("preset", PRESETS)
-        if self.preset == "tiny":
-            defaults = {f.name: f.default for f in fields(self) if f.name in TINY_OVERRIDES}
-            for name, value in TINY_OVERRIDES.items():
-                if getattr(self, name) == defaults[name]:
-                    setattr(self, name, value)
+        preset = TINY_OVERRIDES if self.preset == "tiny" else PAPER_DEFAULTS
+        if self.aux_attribute_loss_weight is None and self.catalog_appearance not in (None, "roi"):
+            self.aux_attribute_loss_weight = 0.0  # the aux loss reads the RoI: off when RoI is switched off
+        for name in PAPER_DEFAULTS:  # a field left unset (None) takes the preset's value
+            if getattr(self, name) is None:
+                setattr(self, name, preset[name])
         if not self.tokenizer_source and self.tiny_vocab is None:
             self.tiny_vocab = default_tiny_vocab()
         self._choice("vision_backbone", VISION_BACKBONES)

@@ -56,11 +56,17 @@ def random_catalog(gen: torch.Generator, b: int, t: int, k: int, n_valid: int) -
 
 
 def episode(seed: int, steps: int, b: int, k: int, n_valid: int = 3) -> dict[str, torch.Tensor]:
-    """Per-step streams for B envs: images (S, B, 3, h, w), catalogs (S, B, K, 4)/(S, B, K), slots (S, B)."""
+    """Per-step streams for B envs: images (S, B, 3, h, w), catalogs (S, B, K, 4)/(S, B, K), GT slots (S, B).
+
+    Rows are valid at random (about 70% of the first n_valid), so some steps may only allow <NO_EXIST> (slot K).
+    """
     gen = torch.Generator().manual_seed(seed)
     images = torch.rand(steps, b, 3, IMG, IMG, generator=gen)
     boxes, valid = random_catalog(gen, steps, b, k, n_valid)  # (S, B, K, 4)
+    valid = valid * (torch.rand(steps, b, k, generator=gen) < 0.7)  # rows come and go, some steps have none
+    boxes = boxes * valid.unsqueeze(-1)
     slots = torch.randint(0, n_valid, (steps, b), generator=gen)
+    slots = torch.where(valid.gather(2, slots.unsqueeze(-1)).squeeze(-1) > 0, slots, torch.full_like(slots, k))
     return {"images": images, "boxes": boxes, "valid": valid, "slots": slots}
 
 

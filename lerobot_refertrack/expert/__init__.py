@@ -1,0 +1,1 @@
+"""The oracle expert: a privileged controller that follows the target from the simulator state (no pixels)."""

@@ -323,7 +323,12 @@ class RefertrackPolicy(PreTrainedPolicy):
 
     @staticmethod
     def _last(x: torch.Tensor, base_ndim: int) -> torch.Tensor:
-        """The current frame of a windowed (B, T, ...) label, or the label itself if it has no time axis."""
+        """The current frame of a windowed (B, T, ...) label, or the label itself if it has no time axis.
+
+        LeRobot's dataset squeezes shape-(1,) features: a windowed one arrives as (B, T), an unwindowed one as (B,).
+        """
+        if base_ndim == 1 and x.dim() == 2 and x.shape[1] != 1:
+            return x[:, -1:]  # (B, T) squeezed window -> (B, 1)
         return x[:, -1] if x.dim() == base_ndim + 2 else x
 
     def _window(self, batch: dict, key: str, base_ndim: int) -> torch.Tensor:
@@ -444,8 +449,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         cat = batch[schema.CATALOG_BOXES_KEY].float().to(dev)
         valid = batch.get(schema.CATALOG_VALID_KEY)
         valid = (cat.abs().sum(-1) > 0).float() if valid is None else valid.float().to(dev)
-        if cat.dim() == 2:
-            cat, valid = cat.unsqueeze(0), valid.unsqueeze(0)
+        cat = cat.unsqueeze(0) if cat.dim() == 2 else cat  # an unbatched (K, 4) catalog
+        valid = valid.unsqueeze(0) if valid.dim() == 1 else valid
         check_catalog(cat, valid, cfg.num_slots, schema.CATALOG_BOXES_KEY)
         ids, ids_mask = self._instruction(batch, b)
         self.memory.check_batch(b)

@@ -1,0 +1,96 @@
+"""The real loading code (vision_backbone=hf, models by path) runs the same policy code as the tiny preset."""
+
+import torch
+from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch
+from transformers import Dinov2Config, Dinov2Model, Qwen3Config, Qwen3ForCausalLM, SiglipVisionConfig, SiglipVisionModel
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.policy import RefertrackPolicy
+from lerobot_refertrack.policy.tokenizer import _tiny_tokenizer, default_tiny_vocab
+
+K, H, M = 4, 3, 4
+
+
+def _save_models(root):
+    tok = _tiny_tokenizer(tuple(default_tiny_vocab()))
+    llm = Qwen3ForCausalLM(
+        Qwen3Config(
+            vocab_size=len(tok) + 40,  # spare rows, as Qwen3 has: nothing is resized
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=2,
+            num_attention_heads=2,
+            num_key_value_heads=1,
+            head_dim=16,
+            tie_word_embeddings=True,
+        )
+    )
+    llm.save_pretrained(root / "llm")
+    tok.save_pretrained(root / "llm")
+    sig = SiglipVisionModel(
+        SiglipVisionConfig(
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            image_size=32,
+            patch_size=8,
+        )
+    )
+    sig.save_pretrained(root / "siglip")
+    dino = Dinov2Model(
+        Dinov2Config(
+            hidden_size=16,
+            intermediate_size=32,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            image_size=32,
+            patch_size=16,
+        )
+    )
+    dino.save_pretrained(root / "dino")
+    return llm, sig, dino
+
+
+def test_models_load_by_path_and_run(tmp_path):
+    torch.manual_seed(0)
+    llm, sig, dino = _save_models(tmp_path)
+    cfg = tiny_config(
+        num_slots=K,
+        history_len=H,
+        num_waypoints=M,
+        vision_backbone="hf",
+        llm_name_or_path=str(tmp_path / "llm"),
+        siglip_name_or_path=str(tmp_path / "siglip"),
+        dino_name_or_path=str(tmp_path / "dino"),
+        freeze_vision_encoders=True,
+        attn_implementation="sdpa",
+    )
+    policy = RefertrackPolicy(cfg)
+    # the weights are the saved ones, the embedding was not shrunk, the encoders are frozen
+    assert torch.equal(policy.llm.get_input_embeddings().weight, llm.get_input_embeddings().weight)
+    assert torch.equal(
+        policy.vision.encoder.siglip.vision_model.embeddings.patch_embedding.weight,
+        sig.vision_model.embeddings.patch_embedding.weight,
+    )
+    assert policy.vision.encoder.out_dim == 32 + 16
+    assert not any(p.requires_grad for p in policy.vision.encoder.parameters())
+    assert policy.token_ids["<act>"] < llm.get_input_embeddings().weight.shape[0]
+
+    ep = episode(0, H + 1, 2, K)
+    ep["images"] = torch.nn.functional.pad(ep["images"], (0, 0, 0, 8))  # non-square frames: 40 x 32, padded inside
+    batch = window_batch(ep, H, H, ep["slots"], M, INSTRUCTIONS)
+    loss, logs = policy.forward(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and "loss_refer" in logs
+    assert policy.vision.projector[1].weight.grad is not None
+    policy.eval().reset()
+    act = policy.select_action(
+        {
+            schema.IMAGE_KEY: ep["images"][0],
+            schema.CATALOG_BOXES_KEY: ep["boxes"][0],
+            schema.CATALOG_VALID_KEY: ep["valid"][0],
+            schema.TASK_KEY: INSTRUCTIONS,
+        }
+    )
+    assert act.shape == (2, 3) and torch.isfinite(act).all()

@@ -1,0 +1,354 @@
+"""``EvtTrackEnv``: the gymnasium env of the ``evt_track`` person-following simulator, with the EVT-Bench protocol.
+
+Observation (a ``Dict`` space; LeRobot's ``preprocess_observation`` maps it onto the schema keys):
+- ``pixels/front``: (H, W, 3) uint8 forward camera, hfov 90 -> ``observation.images.front``;
+- ``agent_pos``: (3,) float32 measured body velocity ``[vx, vy, wz]`` -> ``observation.state``;
+- ``catalog.boxes`` (K, 4) float32, ``catalog.valid`` (K,) float32, ``catalog.track_id`` (K,) int64 ->
+  ``observation.catalog.*`` (LeRobot casts them to float32 on the way).
+The instruction is ``env.task_description`` (also ``env.task``).
+
+Action: ``[vx, vy, wz]`` in m/s, m/s, rad/s, body frame, at 10 Hz. A non-finite action raises ``ValueError``; values
+beyond the limits are clipped (``info["action_clipped"]`` counts the clipped components this episode), and the
+measured velocity then follows the command under the acceleration limits. The robot does not enter walls, furniture
+or other people: a blocked move slides along one axis or stays (``info["blocked"]``).
+
+``info`` every step: ``following``, ``collision`` (within 0.5 m of the target), ``distance``, ``target_visible_px``,
+``lost_counter``, ``blocked``, ``action_clipped``, ``is_success`` (False until the end). On the last step it also
+holds ``sr``, ``tr``, ``cr`` (floats 0/1, fractions) and ``end_reason``.
+
+Reward: 1.0 on a following step, else 0.0 (LeRobot's sum of rewards is then the followed-step count).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import gymnasium as gym
+import numpy as np
+
+from lerobot_refertrack.perception.catalog import build_catalog
+from lerobot_refertrack.sim import metrics as M
+from lerobot_refertrack.sim.episodes import (
+    EpisodeConfig,
+    EpisodeSpec,
+    check_split,
+    load_suite,
+    sample_episode,
+)
+from lerobot_refertrack.sim.humans import Human, HumanConfig, body_geometry
+from lerobot_refertrack.sim.scene import SceneConfig
+from lerobot_refertrack.sim.state import Detections, HumanState, RobotLimits, RobotState, SimState
+from lerobot_refertrack.sim.topdown import draw_topdown
+from lerobot_refertrack.sim.world import World
+
+Detector = Callable[[np.ndarray, np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray]]
+MIN_IMAGE_SIZE = 64  # below this a person at 3 m is a few pixels: too small to see anyone
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    dt: float = 0.1  # seconds per step (10 Hz)
+    max_vx: float = 1.5  # m/s forward speed limit
+    min_vx: float = -0.5  # m/s backward speed limit
+    max_vy: float = 0.5  # m/s lateral speed limit (either side)
+    max_wz: float = 1.5  # rad/s yaw-rate limit (either side)
+    max_acc: tuple[float, float, float] = (2.0, 2.0, 4.0)  # m/s^2, m/s^2, rad/s^2 acceleration limits
+    camera_height_m: float = 1.2  # camera above the floor
+    hfov_deg: float = 90.0  # square camera, so also the vertical fov
+    max_humans: int = 8  # the target plus at most 7 distractors
+    gt_min_visible_frac: float = 0.001  # the GT detector reports persons with more visible pixels than this share
+    metrics: M.MetricConfig = field(default_factory=M.MetricConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    humans: HumanConfig = field(default_factory=HumanConfig)
+
+
+def gt_detector(gt_boxes_px: np.ndarray, gt_ids: np.ndarray, visible_px: np.ndarray, rng: np.random.Generator):
+    """The ground-truth detector: every visible person, its person id as track id."""
+    return gt_boxes_px, gt_ids
+
+
+def resolve_detector(detector: str | Detector) -> Detector:
+    """``"gt"``, a callable, or ``"module:attr"`` naming a callable (a zero-argument factory is called once)."""
+    if callable(detector):
+        return detector
+    if detector == "gt":
+        return gt_detector
+    if isinstance(detector, str) and ":" in detector:
+        mod, attr = detector.split(":", 1)
+        obj = getattr(importlib.import_module(mod), attr)
+        try:
+            import inspect
+
+            if not inspect.signature(obj).parameters:
+                obj = obj()
+        except (TypeError, ValueError):
+            pass
+        return obj
+    raise ValueError(f"unknown detector {detector!r}; expected 'gt', a callable, or 'module:attr'")
+
+
+class EvtTrackEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        task: str = "DT",
+        image_size: int = 384,
+        num_slots: int = 20,
+        detector: str | Detector = "gt",
+        suite: str | None = None,
+        phrasing: str = "train",
+        render_mode: str | None = "rgb_array",
+        max_steps: int | None = None,
+        config: SimConfig | None = None,
+    ) -> None:
+        super().__init__()
+        self.split = check_split(task)
+        if int(image_size) < MIN_IMAGE_SIZE:
+            raise ValueError(f"image_size {image_size} is too small to see anyone; expected >= {MIN_IMAGE_SIZE} px")
+        if num_slots < 1:
+            raise ValueError(f"num_slots must be >= 1, got {num_slots}")
+        if phrasing not in ("train", "heldout"):
+            raise ValueError(f"unknown phrasing {phrasing!r}; expected 'train' or 'heldout'")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"unknown render_mode {render_mode!r}; expected 'rgb_array' or None")
+        self.cfg = config or SimConfig()
+        if max_steps is not None and max_steps != self.cfg.metrics.max_steps:
+            self.cfg = replace(self.cfg, metrics=replace(self.cfg.metrics, max_steps=int(max_steps)))
+        self.image_size, self.num_slots, self.phrasing, self.render_mode = (
+            int(image_size),
+            num_slots,
+            phrasing,
+            render_mode,
+        )
+        self.detector = resolve_detector(detector)
+        self.suite = load_suite(self.split, suite) if suite else None
+        self._max_episode_steps = self.cfg.metrics.max_steps
+        H = W = self.image_size
+        K = num_slots
+        c = self.cfg
+        self.action_low = np.array([c.min_vx, -c.max_vy, -c.max_wz], dtype=np.float32)
+        self.action_high = np.array([c.max_vx, c.max_vy, c.max_wz], dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(
+            {
+                "pixels": gym.spaces.Dict({"front": gym.spaces.Box(0, 255, (H, W, 3), np.uint8)}),
+                "agent_pos": gym.spaces.Box(self.action_low, self.action_high, (3,), np.float32),
+                "catalog.boxes": gym.spaces.Box(0.0, 1.0, (K, 4), np.float32),
+                "catalog.valid": gym.spaces.Box(0.0, 1.0, (K,), np.float32),
+                "catalog.track_id": gym.spaces.Box(-1, np.iinfo(np.int32).max, (K,), np.int64),
+            }
+        )
+        self.action_space = gym.spaces.Box(self.action_low, self.action_high, (3,), np.float32)
+        self.limits = RobotLimits(
+            max_velocity=self.action_high.astype(np.float64), min_vx=c.min_vx, max_acceleration=np.array(c.max_acc)
+        )
+        self.world = World(self.image_size, c.max_humans, c.scene, c.camera_height_m, c.hfov_deg)
+        self.lo_px, self.hi_px = M.visible_px_bounds(W, H, c.metrics)
+        self.min_gt_px = max(1, int(round(c.gt_min_visible_frac * W * H)))
+        self.episode: EpisodeSpec | None = None
+        self._suite_cursor = 0
+        self.task_description = ""
+        self.task = ""
+
+    # -- gym API ----------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None:
+            ep_seed = int(self.np_random.integers(0, 2**31 - 1))
+            if self.suite is not None:
+                ep_seed = self._suite_cursor
+                self._suite_cursor += 1
+        else:
+            ep_seed = int(seed)
+        if self.suite is not None:
+            eps = self.suite["episodes"]
+            entry = eps[ep_seed % len(eps)]
+            ep_seed = int(entry["seed"])
+        self.episode = ep = sample_episode(self.split, ep_seed, self.cfg.episode, self.cfg.scene, self.cfg.humans)
+        self.task_description = self.task = ep.instructions[self.phrasing]
+        self._det_rng = np.random.default_rng([ep_seed, 11])
+        if hasattr(self.detector, "reset"):
+            self.detector.reset()
+        w = self.world
+        w.load_scene(ep.scene, np.random.default_rng([ep_seed, 13]))
+        self.humans: list[Human] = []
+        for slot in range(w.max_humans):
+            if slot < len(ep.humans):
+                h = ep.humans[slot]
+                geom = body_geometry(h.attributes, h.skin, h.hair, h.accessory)
+                w.dress(slot, h.id, geom)
+                self.humans.append(
+                    Human(h.id, h.attributes, h.route, h.speed, list(h.pauses), h.is_target, geom, self.cfg.humans)
+                )
+            else:
+                w.hide(slot)
+        self.robot_xy = np.array(ep.robot_xy, dtype=np.float64)
+        self.robot_yaw = float(ep.robot_yaw)
+        self.robot_vel = np.zeros(3)
+        self.robot_cmd = np.zeros(3)
+        self.t = 0
+        self.follow_steps = 0
+        self.lost_counter = 0
+        self.clipped = 0
+        self.blocked = False
+        self.done = False
+        obs = self._observe()
+        return obs, self._info(final=None)
+
+    def step(self, action):
+        if self.episode is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,) [vx, vy, wz], got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action {a.tolist()} is not finite (NaN or inf); expected [vx, vy, wz] in m/s, rad/s")
+        clipped = np.clip(a, self.action_low, self.action_high)
+        self.clipped += int((clipped != a).sum())
+        self._move_robot(clipped)
+        for h in self.humans:
+            h.step(self.cfg.dt, self.robot_xy)
+        self.t += 1
+        obs = self._observe()
+        m = self.cfg.metrics
+        tgt = self.humans[0]
+        dist = float(np.hypot(*(tgt.position - self.robot_xy)))
+        facing = M.is_facing(self.target_px, self.image_size, self.image_size, m)
+        following = M.is_following(dist, facing, m)
+        collision = M.is_collision(dist, m)
+        self.follow_steps += int(following)
+        self.lost_counter = M.update_lost_counter(self.lost_counter, dist, following, m)
+        route_done = M.route_wait_done(tgt.finished_steps, self.episode.wait_steps)
+        reason = M.end_reason(self.t, collision, M.is_lost(self.lost_counter, m), route_done, m)
+        self._step_info = dict(following=following, collision=collision, distance=dist, facing=facing)
+        final = None
+        if reason is not None:
+            self.done = True
+            final = dict(
+                sr=float(M.is_success(reason, dist, facing, following, m)),
+                tr=M.tracking_rate(self.follow_steps, self.t),
+                cr=float(collision),
+                end_reason=reason,
+            )
+        terminated = reason in ("collision", "lost", "route_end")
+        truncated = reason == "max_steps"
+        return obs, float(following), terminated, truncated, self._info(final)
+
+    def render(self):
+        """The camera frame beside a top-down map (robot, target, distractors), same height: (H, 2H, 3) uint8."""
+        if self.episode is None:
+            raise RuntimeError("call reset() before render()")
+        cam = self.world.rgb.copy()
+        top = draw_topdown(self.sim_state(), self.image_size)
+        return np.concatenate([cam, top], axis=1)
+
+    def close(self) -> None:
+        if getattr(self, "world", None) is not None:
+            self.world.close()
+            self.world = None
+
+    # -- state API --------------------------------------------------------------------------------------------
+    def sim_state(self) -> SimState:
+        """A frozen snapshot of the simulator (no pixels) for the expert: see ``sim/state.py``."""
+        if self.episode is None:
+            raise RuntimeError("call reset() before sim_state()")
+        humans = tuple(
+            HumanState(
+                id=h.id,
+                position=h.position.copy(),
+                yaw=h.yaw,
+                velocity=h.velocity.copy(),
+                is_target=h.is_target,
+                status=h.status,
+                remaining_route=h.remaining_route(),
+                attributes=dict(h.attributes),
+                radius=self.cfg.humans.radius_m,
+            )
+            for h in self.humans
+        )
+        robot = RobotState(self.robot_xy.copy(), self.robot_yaw, self.robot_vel.copy(), self.robot_cmd.copy())
+        return SimState(
+            dt=self.cfg.dt,
+            step=self.t,
+            robot=robot,
+            limits=self.limits,
+            robot_radius=self.cfg.episode.robot_radius_m,
+            humans=humans,
+            grid=self.episode.scene.grid,
+            detections=self.detections,
+            split=self.split,
+            instruction=self.task_description,
+        )
+
+    # -- internals --------------------------------------------------------------------------------------------
+    def _move_robot(self, cmd: np.ndarray) -> None:
+        dt = self.cfg.dt
+        self.robot_cmd = cmd.copy()
+        dv = np.clip(cmd - self.robot_vel, -self.limits.max_acceleration * dt, self.limits.max_acceleration * dt)
+        vel = self.robot_vel + dv
+        yaw_mid = self.robot_yaw + 0.5 * vel[2] * dt
+        c, s = np.cos(yaw_mid), np.sin(yaw_mid)
+        step = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]) * dt
+        self.blocked = False
+        new = self.robot_xy + step
+        if not self._free(new):
+            self.blocked = True
+            for alt in (self.robot_xy + np.array([step[0], 0.0]), self.robot_xy + np.array([0.0, step[1]])):
+                if self._free(alt):
+                    new = alt
+                    break
+            else:
+                new = self.robot_xy
+            # the measured body velocity is what the move achieved
+            world_v = (new - self.robot_xy) / dt
+            cb, sb = np.cos(yaw_mid), np.sin(yaw_mid)
+            vel[0], vel[1] = cb * world_v[0] + sb * world_v[1], -sb * world_v[0] + cb * world_v[1]
+        self.robot_xy = new
+        self.robot_yaw = float((self.robot_yaw + vel[2] * dt + np.pi) % (2 * np.pi) - np.pi)
+        self.robot_vel = vel
+
+    def _free(self, xy: np.ndarray) -> bool:
+        r = self.cfg.episode.robot_radius_m
+        if not self.episode.scene.grid.is_free(xy, r):
+            return False
+        for h in self.humans[1:]:  # the target is not an obstacle: coming within 0.5 m of it is the collision
+            if np.hypot(*(h.position - xy)) < r + h.cfg.radius_m:
+                return False
+        return True
+
+    def _observe(self) -> dict:
+        w = self.world
+        w.set_robot_pose(self.robot_xy, self.robot_yaw)
+        for slot, h in enumerate(self.humans):
+            w.set_person_pose(slot, h.position, h.yaw, h.joint_angles())
+        rgb, det = w.render(target_id=self.humans[0].id, min_visible_px=self.min_gt_px)
+        self.detections: Detections = det
+        self.target_px = w.visible_px_of(self.humans[0].id)
+        boxes, ids = self.detector(det.boxes_px, det.ids, det.visible_px, self._det_rng)
+        cat = build_catalog(np.asarray(boxes), (self.image_size, self.image_size), self.num_slots, np.asarray(ids))
+        return {
+            "pixels": {"front": rgb.copy()},
+            "agent_pos": self.robot_vel.astype(np.float32),
+            "catalog.boxes": cat.boxes,
+            "catalog.valid": cat.valid,
+            "catalog.track_id": cat.track_id,
+        }
+
+    def _info(self, final: dict | None) -> dict:
+        si = getattr(self, "_step_info", None) if self.t > 0 else None
+        info = {
+            "following": bool(si["following"]) if si else False,
+            "collision": bool(si["collision"]) if si else False,
+            "distance": float(np.hypot(*(self.humans[0].position - self.robot_xy))),
+            "target_visible_px": int(self.target_px),
+            "lost_counter": int(self.lost_counter),
+            "blocked": bool(self.blocked),
+            "action_clipped": int(self.clipped),
+            "is_success": bool(final is not None and final["sr"] > 0),
+        }
+        if final is not None:
+            info.update(final)
+        return info

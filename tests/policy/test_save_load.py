@@ -97,3 +97,13 @@ def test_normalizer_never_sees_catalog_or_labels():
     norm = pre.steps[-1]
     assert schema.CATALOG_BOXES_KEY not in norm.features and schema.CATALOG_VALID_KEY not in norm.features
     assert schema.IMAGE_KEY in norm.features
+
+
+def test_tiny_vocabulary_covers_the_simulator_instructions():
+    from lerobot_refertrack.sim.instructions import instruction_vocabulary
+
+    tok = RefertrackPolicy(tiny_config(num_slots=K)).tokenizer
+    words = sorted(instruction_vocabulary()) + ["follow", "track", "pursue", "chase", "go", "after", "walk", "stay"]
+    words += [w for values in schema.ATTRIBUTES.values() for w in values]
+    unknown = [w for w in words if tok.unk_token_id in tok(w, add_special_tokens=False)["input_ids"]]
+    assert not unknown

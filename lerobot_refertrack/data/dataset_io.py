@@ -90,3 +90,50 @@ def publish(staging: Path, root: Path) -> None:
         shutil.rmtree(old)
     else:
         os.replace(staging, root)
+
+
+def _plain_nested_columns(df):
+    """Columns holding 2-D features (an extension dtype, or arrays of arrays) as plain nested lists."""
+    import numpy as np
+    import pandas as pd
+
+    out = df.copy()
+    for col in out.columns:
+        first = out[col].iloc[0] if len(out) else None
+        extension = not isinstance(out[col].dtype, np.dtype)  # e.g. datasets' Array2D dtype "array[float32]"
+        if extension or (isinstance(first, np.ndarray) and first.dtype == object):
+            out[col] = pd.Series([np.asarray(cell.tolist()).tolist() for cell in out[col]], dtype=object)
+    return out
+
+
+def merge_lerobot_datasets(roots: list[Path], root: Path, repo_id: str, features: dict[str, dict]) -> None:
+    """Merges finished datasets into ``root`` with LeRobot's ``aggregate_datasets``, staged and then renamed.
+
+    LeRobot 0.6.1's aggregation re-writes data parquet through ``pa.Table.from_pandas``, which cannot infer a type
+    for 2-D features such as ``observation.catalog.boxes`` (K, 4) (pandas reads them as arrays of arrays). The
+    writer is wrapped for this call only, to hand pyarrow nested lists instead; nothing else changes.
+    """
+    from lerobot.datasets import aggregate
+
+    if not roots:
+        raise ValueError(f"nothing to merge into {root}: no source datasets")
+    for r in roots:
+        check_schema(Path(r), features)
+    staging = prepare_output_root(Path(root), features, overwrite=True)
+    original = aggregate.to_parquet_one_row_group_per_episode
+
+    def writer(df, path):
+        return original(_plain_nested_columns(df), path)
+
+    aggregate.to_parquet_one_row_group_per_episode = writer
+    try:
+        aggregate.aggregate_datasets(
+            repo_ids=[f"{repo_id}_src{i}" for i in range(len(roots))],
+            aggr_repo_id=repo_id,
+            roots=[Path(r) for r in roots],
+            aggr_root=staging,
+            concatenate_data=False,  # one data file per source: no pandas concat of the datasets' Array2D dtype
+        )
+    finally:
+        aggregate.to_parquet_one_row_group_per_episode = original
+    publish(staging, Path(root))

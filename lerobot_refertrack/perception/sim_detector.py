@@ -11,6 +11,7 @@ Interface (what the simulator calls)::
     det.reset()                                   # at every episode start
     boxes_px, track_ids = det(gt_boxes_px, gt_ids, visible_px, rng)   # (M, 4) float64, (M,) int64
     det.last_sources                              # (M,) int64: the gt id behind each row, -1 for a false positive
+    det.last_boxes, det.last_track_ids            # the last output again, for whoever did not make the call
 
 Track ids come from the ``trackers`` package's ``ByteTrackTracker`` (Apache-2.0). A detection whose track is not yet
 confirmed gets id -1, as ByteTrack reports it. Pure numpy (plus ``trackers``/``supervision``); no torch.
@@ -133,6 +134,8 @@ class SimDetector:
         self.config = config or SimDetectorConfig()
         self.last_sources = np.zeros(0, dtype=np.int64)  # (M,) gt id of each row of the last output, -1 for an FP
         self.last_confidence = np.zeros(0, dtype=np.float64)  # (M,) detection score of each row of the last output
+        self.last_boxes = np.zeros((0, 4), dtype=np.float64)  # (M, 4) the last output's boxes (px xyxy)
+        self.last_track_ids = np.zeros(0, dtype=np.int64)  # (M,) the last output's track ids
         self._tracker = self._make_tracker()
 
     def _make_tracker(self) -> ByteTrackTracker:
@@ -151,6 +154,8 @@ class SimDetector:
         self._tracker.reset()
         self.last_sources = np.zeros(0, dtype=np.int64)
         self.last_confidence = np.zeros(0, dtype=np.float64)
+        self.last_boxes = np.zeros((0, 4), dtype=np.float64)
+        self.last_track_ids = np.zeros(0, dtype=np.int64)
 
     def __call__(
         self,
@@ -202,4 +207,5 @@ class SimDetector:
         else:
             self.last_sources = np.zeros(0, dtype=np.int64)
             self.last_confidence = np.zeros(0, dtype=np.float64)
+        self.last_boxes, self.last_track_ids = out_boxes, track_ids
         return out_boxes, track_ids

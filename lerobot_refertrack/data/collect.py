@@ -1,0 +1,278 @@
+"""``refertrack-collect``: oracle-expert episodes from ``evt_track`` training seeds into a LeRobotDataset v3.
+
+Episode ``i`` of a collection has a split drawn from the STT/DT/AT mix (the paper's 330:640:330 by default) and the
+training seed ``seed_start + i``, both from the collection seed alone, so a collection is the same whatever the
+number of workers. Worker processes simulate; the main process is the only writer. Only successful episodes are kept;
+failed ones are counted, and written to a separate dataset with ``--keep_failed``.
+
+Stop and resume: episodes are written in chunks of ``chunk_episodes``. Each chunk is its own LeRobotDataset, built in
+a staging folder and renamed into ``<output>.parts/`` when complete, then marked done by ``chunk_XXXXX.json``. After
+an interruption, the same command skips the done chunks and redoes the interrupted one. When every chunk is done,
+they are merged (LeRobot's ``aggregate_datasets``) into ``<output>`` (and ``<output>_failed``), again through a
+staging folder, so ``<output>`` exists only once it is complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, prepare_output_root, publish, staging_path
+from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner
+from lerobot_refertrack.expert.oracle import OracleConfig
+from lerobot_refertrack.perception.sim_detector import SimDetectorConfig
+
+SPLITS = ("STT", "DT", "AT")
+SPLIT_STREAM = 23  # rng stream id of the split draw: rng(seed, episode, SPLIT_STREAM)
+
+
+@dataclass
+class CollectConfig:
+    output: str = "outputs/datasets/evt_nav"  # final dataset root
+    num_episodes: int = 100  # episodes attempted (kept + failed)
+    mix: tuple[float, float, float] = (330.0, 640.0, 330.0)  # STT : DT : AT weights (the paper's sample counts)
+    image_size: int = 384  # frame side (384 as the paper; 128 for CPU setups)
+    num_slots: int = 20  # K catalog rows
+    workers: int = 2  # simulating processes (1: simulate in the writer process)
+    chunk_episodes: int = 20  # episodes per resumable chunk
+    seed: int = 0  # collection seed: splits, catalog shuffles
+    seed_start: int = 0  # first training seed of the env (episode i uses seed_start + i)
+    max_episode_steps: int | None = None  # override of the env's 300-step cap (tests use short episodes)
+    keep_failed: bool = False  # also write failed episodes, to <output>_failed
+    fps: int = 10  # dataset fps: the simulator's 10 Hz
+    repo_id: str = "local/refertrack_evt_nav"  # LeRobot repo id written into the metadata
+    overwrite: bool = False  # replace a finished <output> with the same schema
+    detector: SimDetectorConfig = field(default_factory=SimDetectorConfig)  # the detector model (size set here)
+    oracle: OracleConfig = field(default_factory=OracleConfig)  # the expert
+
+    def __post_init__(self) -> None:
+        if self.num_episodes < 1 or self.chunk_episodes < 1 or self.workers < 1:
+            raise ValueError(
+                f"num_episodes, chunk_episodes and workers must be >= 1, got "
+                f"{self.num_episodes}, {self.chunk_episodes}, {self.workers}"
+            )
+        if len(self.mix) != 3 or any(w < 0 for w in self.mix) or sum(self.mix) <= 0:
+            raise ValueError(f"mix must be three non-negative STT:DT:AT weights with a positive sum, got {self.mix}")
+
+
+def episode_jobs(config: CollectConfig) -> list[EpisodeJob]:
+    """Every episode of the collection, from the config alone (independent of workers and chunking)."""
+    p = np.asarray(config.mix, dtype=np.float64) / float(sum(config.mix))
+    jobs = []
+    for i in range(config.num_episodes):
+        u = np.random.default_rng([config.seed, i, SPLIT_STREAM]).uniform()
+        split = SPLITS[min(int(np.searchsorted(np.cumsum(p), u, side="right")), 2)]
+        jobs.append(EpisodeJob(index=i, split=split, env_seed=config.seed_start + i, seed=config.seed))
+    return jobs
+
+
+# -- workers -----------------------------------------------------------------------------------------------------
+_RUNNER: EpisodeRunner | None = None
+
+
+def _init_worker(config: CollectConfig) -> None:
+    global _RUNNER
+    import torch
+
+    torch.set_num_threads(1)
+    _RUNNER = EpisodeRunner(
+        config.image_size, config.num_slots, config.detector, config.oracle, config.max_episode_steps
+    )
+
+
+def _run_job(job: EpisodeJob) -> EpisodeRecord:
+    assert _RUNNER is not None, "worker not initialized"
+    return _RUNNER.run(job)
+
+
+def run_jobs(jobs: list[EpisodeJob], config: CollectConfig) -> Iterator[EpisodeRecord]:
+    """Episode records in job order, simulated by ``config.workers`` processes (in-process for 1)."""
+    if config.workers == 1:
+        runner = EpisodeRunner(
+            config.image_size, config.num_slots, config.detector, config.oracle, config.max_episode_steps
+        )
+        try:
+            for job in jobs:
+                yield runner.run(job)
+        finally:
+            runner.close()
+        return
+    ctx = mp.get_context("spawn")  # MuJoCo/EGL contexts do not survive fork
+    with ctx.Pool(config.workers, initializer=_init_worker, initargs=(config,)) as pool:
+        yield from pool.imap(_run_job, jobs, chunksize=1)
+
+
+# -- writing -----------------------------------------------------------------------------------------------------
+def add_episode(ds, record: EpisodeRecord) -> None:
+    """Appends one episode's frames to a LeRobotDataset in write mode and saves it."""
+    for t in range(record.num_frames):
+        frame = {k: v[t] for k, v in record.frames.items()}
+        frame[schema.TASK_KEY] = record.instruction
+        ds.add_frame(frame)
+    ds.save_episode()
+
+
+def parts_dir(output: Path) -> Path:
+    return output.parent / f"{output.name}.parts"
+
+
+def chunk_marker(parts: Path, k: int) -> Path:
+    return parts / f"chunk_{k:05d}.json"
+
+
+def collect(config: CollectConfig) -> dict:
+    """Runs (or resumes) the collection and merges it into ``config.output``. Returns the summary dict."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    output = Path(config.output)
+    features = schema.dataset_features(config.num_slots, config.image_size)
+    if output.exists():  # checked before any simulation: a wrong schema or a finished dataset stops here
+        prepare_output_root(output, features, config.overwrite)
+    parts = parts_dir(output)
+    parts.mkdir(parents=True, exist_ok=True)
+    settings = parts / "settings.json"
+    recorded = {k: v for k, v in asdict(config).items() if k not in ("workers", "overwrite")}
+    if settings.exists():
+        before = json.loads(settings.read_text())
+        if before != json.loads(json.dumps(recorded)):
+            diff = sorted(k for k in recorded if json.dumps(recorded[k]) != json.dumps(before.get(k)))
+            raise ValueError(f"{parts} was started with other settings ({', '.join(diff)}); use another --output")
+    else:
+        settings.write_text(json.dumps(recorded, indent=1))
+
+    jobs = episode_jobs(config)
+    chunks = [jobs[i : i + config.chunk_episodes] for i in range(0, len(jobs), config.chunk_episodes)]
+    totals = {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}}
+    todo = []
+    for k in range(len(chunks)):
+        marker = chunk_marker(parts, k)
+        if marker.exists():
+            done = json.loads(marker.read_text())
+            for key in ("episodes", "kept", "failed", "samples"):
+                totals[key] += done[key]
+            for s in SPLITS:
+                totals["by_split"][s][0] += done["by_split"][s][0]
+                totals["by_split"][s][1] += done["by_split"][s][1]
+        else:
+            todo.append(k)
+
+    t0 = time.time()
+    new_samples = 0
+    bar = tqdm(total=len(jobs), initial=totals["episodes"], desc="collect", unit="ep")
+    try:
+        for k in todo:
+            kinds = ("kept", "failed") if config.keep_failed else ("kept",)
+            stage = {kind: staging_path(parts / f"{kind}_{k:05d}") for kind in kinds}
+            writers = {}
+            for kind, path in stage.items():
+                if path.exists():
+                    shutil.rmtree(path)
+                if (parts / f"{kind}_{k:05d}").exists():  # published by an interrupted run before its marker
+                    shutil.rmtree(parts / f"{kind}_{k:05d}")
+                writers[kind] = LeRobotDataset.create(config.repo_id, config.fps, features, root=path, use_videos=True)
+            summary = {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}}
+            for record in run_jobs(chunks[k], config):
+                kind = "kept" if record.success else "failed"
+                summary["episodes"] += 1
+                summary[kind] += 1
+                summary["by_split"][record.job.split][0 if record.success else 1] += 1
+                if record.success:
+                    summary["samples"] += record.num_frames
+                if kind in writers:
+                    add_episode(writers[kind], record)
+                new_samples += record.num_frames
+                bar.update(1)
+                bar.set_postfix(
+                    kept=totals["kept"] + summary["kept"],
+                    failed=totals["failed"] + summary["failed"],
+                    samples_s=f"{new_samples / max(time.time() - t0, 1e-9):.1f}",
+                )
+            for kind, ds in writers.items():
+                ds.finalize()
+                n_eps = summary["kept" if kind == "kept" else "failed"]
+                if n_eps:
+                    publish(stage[kind], parts / f"{kind}_{k:05d}")
+                else:
+                    shutil.rmtree(stage[kind])
+            chunk_marker(parts, k).write_text(json.dumps(summary))
+            for key in ("episodes", "kept", "failed", "samples"):
+                totals[key] += summary[key]
+            for s in SPLITS:
+                for j in range(2):
+                    totals["by_split"][s][j] += summary["by_split"][s][j]
+    finally:
+        bar.close()
+
+    elapsed = time.time() - t0
+    totals["sim_samples_per_s"] = new_samples / elapsed if new_samples else None
+    merge_parts(parts, "kept", output, config, features)
+    if config.keep_failed and totals["failed"]:
+        merge_parts(parts, "failed", output.parent / f"{output.name}_failed", config, features)
+    (output / "meta" / "collect_summary.json").write_text(json.dumps(totals, indent=1))
+    return totals
+
+
+def merge_parts(parts: Path, kind: str, root: Path, config: CollectConfig, features: dict) -> None:
+    """Merges the published ``{kind}_XXXXX`` chunk datasets into ``root`` (staged, then renamed)."""
+    chunk_roots = sorted(p for p in parts.glob(f"{kind}_[0-9]*") if p.is_dir())
+    if not chunk_roots:
+        raise RuntimeError(f"no {kind} episodes were collected under {parts}; nothing to merge into {root}")
+    repo_id = config.repo_id if kind == "kept" else f"{config.repo_id}_failed"
+    merge_lerobot_datasets(chunk_roots, root, repo_id, features)
+
+
+def parse_args(argv: list[str] | None) -> CollectConfig:
+    d = CollectConfig()
+    p = argparse.ArgumentParser(prog="refertrack-collect", description=__doc__.split("\n")[0])
+    p.add_argument("--output", default=d.output, help="dataset root to write")
+    p.add_argument("--num_episodes", type=int, default=d.num_episodes, help="episodes attempted")
+    p.add_argument("--mix", default=":".join(f"{w:g}" for w in d.mix), help="STT:DT:AT weights, e.g. 330:640:330")
+    p.add_argument("--image_size", type=int, default=d.image_size)
+    p.add_argument("--num_slots", type=int, default=d.num_slots)
+    p.add_argument("--workers", type=int, default=d.workers)
+    p.add_argument("--chunk_episodes", type=int, default=d.chunk_episodes)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seed_start", type=int, default=d.seed_start)
+    p.add_argument("--max_episode_steps", type=int, default=None)
+    p.add_argument("--keep_failed", action="store_true")
+    p.add_argument("--repo_id", default=d.repo_id)
+    p.add_argument("--overwrite", action="store_true")
+    a = p.parse_args(argv)
+    try:
+        mix = tuple(float(w) for w in a.mix.split(":"))
+    except ValueError as err:
+        raise SystemExit(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}") from err
+    return CollectConfig(
+        output=a.output,
+        num_episodes=a.num_episodes,
+        mix=mix,
+        image_size=a.image_size,
+        num_slots=a.num_slots,
+        workers=a.workers,
+        chunk_episodes=a.chunk_episodes,
+        seed=a.seed,
+        seed_start=a.seed_start,
+        max_episode_steps=a.max_episode_steps,
+        keep_failed=a.keep_failed,
+        repo_id=a.repo_id,
+        overwrite=a.overwrite,
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    totals = collect(parse_args(argv))
+    print(json.dumps(totals, indent=1))
+
+
+if __name__ == "__main__":
+    main()

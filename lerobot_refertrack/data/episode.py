@@ -1,0 +1,173 @@
+"""One expert episode in ``evt_track``, recorded as dataset frames (``schema.dataset_features`` layout).
+
+The catalog of every frame comes from the detector model (``perception.sim_detector``), never from the ground truth:
+the same top-K rows the env shows the policy, shuffled deterministically per (episode, step) with
+``perception.catalog.shuffle_catalog``. Labels: the target slot is the row holding the detection of the target
+(``K`` = ``<NO_EXIST>`` when the detector missed it or cut it from the top K), the target box is that row's box (zeros
+when absent), the attributes are the target's attribute ids. The action is the oracle's command for that frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
+from lerobot_refertrack.perception.catalog import Catalog, build_catalog, shuffle_catalog
+from lerobot_refertrack.perception.sim_detector import SimDetector, SimDetectorConfig
+
+SHUFFLE_STREAM = 17  # rng stream id of the catalog shuffle: rng(seed, episode, step, SHUFFLE_STREAM)
+
+
+@dataclass
+class EpisodeJob:
+    index: int  # global episode index in the collection (sets the shuffle stream)
+    split: str  # STT, DT or AT
+    env_seed: int  # the env's reset seed (a training seed)
+    seed: int  # the collection seed
+
+
+@dataclass
+class EpisodeRecord:
+    job: EpisodeJob
+    success: bool  # the episode's SR
+    tr: float  # its tracking rate
+    end_reason: str
+    instruction: str
+    frames: dict[str, np.ndarray] = field(default_factory=dict)  # key -> (T, ...) arrays in schema layout
+
+    @property
+    def num_frames(self) -> int:
+        return int(len(self.frames[schema.ACTION_KEY]))
+
+
+def attribute_ids(attributes: dict) -> np.ndarray:
+    """``{name: value}`` (schema.ATTRIBUTES vocabulary) -> ``(A,)`` int64 ids, -1 where the value is unknown."""
+    out = np.full(len(schema.ATTRIBUTE_NAMES), -1, dtype=np.int64)
+    for k, name in enumerate(schema.ATTRIBUTE_NAMES):
+        value = attributes.get(name)
+        if value is not None and value in schema.ATTRIBUTES[name]:
+            out[k] = schema.ATTRIBUTES[name].index(value)
+    return out
+
+
+def labeled_catalog(
+    boxes_px: np.ndarray,
+    track_ids: np.ndarray,
+    sources: np.ndarray,
+    target_id: int,
+    image_wh: tuple[int, int],
+    num_slots: int,
+    rng: np.random.Generator,
+) -> tuple[Catalog, int]:
+    """The shuffled top-K catalog of one frame and the target's slot in it (``num_slots`` when absent)."""
+    rows = build_catalog(boxes_px, image_wh, num_slots, np.arange(len(boxes_px)))  # track_id holds the input row
+    shuffled = shuffle_catalog(rows, rng)
+    src_row = shuffled.track_id  # (K,) input row per slot, -1 padding
+    real = src_row >= 0
+    tid = np.full(num_slots, -1, dtype=np.int64)
+    tid[real] = np.asarray(track_ids, dtype=np.int64)[src_row[real]]
+    src = np.full(num_slots, -2, dtype=np.int64)  # (K,) gt id behind each slot; -1 false positive, -2 padding
+    src[real] = np.asarray(sources, dtype=np.int64)[src_row[real]]
+    hit = np.flatnonzero(src == target_id)
+    slot = int(hit[0]) if hit.size else num_slots
+    return Catalog(boxes=shuffled.boxes, valid=shuffled.valid, track_id=tid), slot
+
+
+class EpisodeRunner:
+    """Keeps one env per split (built on first use) and runs expert episodes in them."""
+
+    def __init__(
+        self,
+        image_size: int,
+        num_slots: int,
+        detector: SimDetectorConfig | None = None,
+        oracle: OracleConfig | None = None,
+        max_episode_steps: int | None = None,
+    ) -> None:
+        self.image_size, self.num_slots, self.max_episode_steps = image_size, num_slots, max_episode_steps
+        base = detector or SimDetectorConfig()
+        self.detector_config = SimDetectorConfig(
+            **{**base.__dict__, "image_width": image_size, "image_height": image_size}
+        )
+        self.oracle_config = oracle or OracleConfig()
+        self._envs: dict[str, tuple] = {}
+
+    def _env(self, split: str):
+        if split not in self._envs:
+            import gymnasium as gym
+
+            import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
+            from lerobot_refertrack.sim import GYM_NAMESPACE
+
+            detector = SimDetector(self.detector_config)
+            kwargs = {}
+            if self.max_episode_steps is not None:  # the env's own cap (gym.make's max_episode_steps would bypass
+                from lerobot_refertrack.sim.env import SimConfig  # the env's end-of-episode metrics)
+                from lerobot_refertrack.sim.metrics import MetricConfig
+
+                kwargs["config"] = SimConfig(metrics=MetricConfig(max_steps=self.max_episode_steps))
+            env = gym.make(
+                f"{GYM_NAMESPACE}/{split}",
+                image_size=self.image_size,
+                num_slots=self.num_slots,
+                detector=detector,
+                render_mode=None,
+                **kwargs,
+            )
+            self._envs[split] = (env, detector)
+        return self._envs[split]
+
+    def run(self, job: EpisodeJob) -> EpisodeRecord:
+        env, detector = self._env(job.split)
+        expert = OracleExpert(self.oracle_config)
+        obs, info = env.reset(seed=job.env_seed)
+        expert.reset()
+        instruction = str(env.unwrapped.task_description)
+        wh = (self.image_size, self.image_size)
+        cols: dict[str, list] = {k: [] for k in schema.dataset_features(self.num_slots, self.image_size)}
+        done = False
+        step = 0
+        while not done:
+            state = env.unwrapped.sim_state()
+            action = expert.act(state)
+            rng = np.random.default_rng([job.seed, job.index, step, SHUFFLE_STREAM])
+            cat, slot = labeled_catalog(
+                detector.last_boxes,
+                detector.last_track_ids,
+                detector.last_sources,
+                state.target.id,
+                wh,
+                self.num_slots,
+                rng,
+            )
+            cols[schema.IMAGE_KEY].append(obs["pixels"]["front"])
+            cols[schema.STATE_KEY].append(np.asarray(obs["agent_pos"], dtype=np.float32))
+            cols[schema.CATALOG_BOXES_KEY].append(cat.boxes)
+            cols[schema.CATALOG_VALID_KEY].append(cat.valid)
+            cols[schema.CATALOG_TRACK_ID_KEY].append(cat.track_id)
+            cols[schema.TARGET_SLOT_KEY].append(np.array([slot], dtype=np.int64))
+            box = cat.boxes[slot] if slot < self.num_slots else np.zeros(4, dtype=np.float32)
+            cols[schema.TARGET_BOX_KEY].append(box.astype(np.float32))
+            cols[schema.TARGET_ATTRS_KEY].append(attribute_ids(state.target.attributes))
+            cols[schema.SAMPLE_IS_QA_KEY].append(np.zeros(1, dtype=np.float32))
+            cols[schema.ACTION_KEY].append(action.astype(np.float32))
+            obs, _, terminated, truncated, info = env.step(action)
+            done = bool(terminated or truncated)
+            step += 1
+        frames = {k: np.stack(v) for k, v in cols.items()}
+        return EpisodeRecord(
+            job=job,
+            success=bool(info.get("sr", info.get("is_success", False))),
+            tr=float(info.get("tr", 0.0)),
+            end_reason=str(info.get("end_reason", "")),
+            instruction=instruction,
+            frames=frames,
+        )
+
+    def close(self) -> None:
+        for env, _ in self._envs.values():
+            env.close()
+        self._envs.clear()

@@ -94,31 +94,35 @@ def _observations(bc: BenchConfig, cfg, n: int) -> list[dict]:
     return out
 
 
-def _run_mode(policy, obs: list[dict], bc: BenchConfig, desc: str) -> dict[str, float]:
-    vis = _Timer(policy.vision.encoder, bc.device)
-    llm = _Timer(policy.llm.model, bc.device)
-    policy.reset()
-    for o in obs[: bc.warmup]:
-        policy.select_action(o)
-    vis.calls.clear()
-    llm.calls.clear()
-    total = 0.0
-    for o in tqdm(obs[bc.warmup :], desc=desc, leave=False):
-        t0 = time.perf_counter()
-        policy.select_action(o)
-        if bc.device.startswith("cuda"):
-            torch.cuda.synchronize()
-        total += time.perf_counter() - t0
-    vis.remove()
-    llm.remove()
-    n = bc.steps
-    per_llm = len(llm.calls) // n
-    return {
-        "step_ms": 1e3 * total / n,
-        "vision_ms": 1e3 * sum(vis.calls) / n,
-        "pass1_ms": 1e3 * sum(llm.calls[0::per_llm]) / n,
-        "pass2_ms": 1e3 * sum(llm.calls[1::per_llm]) / n if per_llm > 1 else 0.0,
-    }
+def _median(xs: list[float]) -> float:
+    return float(torch.tensor(xs).median()) if xs else 0.0
+
+
+def _run_modes(policies: dict, obs: list[dict], bc: BenchConfig, h: int) -> dict[str, dict[str, float]]:
+    """Steps every mode round-robin (so load from other processes hits all alike); medians over the timed steps."""
+    timers = {m: (_Timer(p.vision.encoder, bc.device), _Timer(p.llm.model, bc.device)) for m, p in policies.items()}
+    rec = {m: {"step_ms": [], "vision_ms": [], "pass1_ms": [], "pass2_ms": []} for m in policies}
+    for p in policies.values():
+        p.reset()
+    for i, o in enumerate(tqdm(obs, desc=f"H={h}", leave=False)):
+        for m, p in policies.items():
+            vis, llm = timers[m]
+            vis.calls.clear()
+            llm.calls.clear()
+            t0 = time.perf_counter()
+            p.select_action(o)
+            if bc.device.startswith("cuda"):
+                torch.cuda.synchronize()
+            if i < bc.warmup:
+                continue
+            rec[m]["step_ms"].append(1e3 * (time.perf_counter() - t0))
+            rec[m]["vision_ms"].append(1e3 * sum(vis.calls))
+            rec[m]["pass1_ms"].append(1e3 * llm.calls[0])
+            rec[m]["pass2_ms"].append(1e3 * sum(llm.calls[1:]))
+    for vis, llm in timers.values():
+        vis.remove()
+        llm.remove()
+    return {m: {k: _median(v) for k, v in r.items()} for m, r in rec.items()}
 
 
 def run(bc: BenchConfig) -> list[dict]:
@@ -127,21 +131,18 @@ def run(bc: BenchConfig) -> list[dict]:
     for h in bc.histories:
         base = _make_policy(bc, h)
         obs = _observations(bc, base.config, bc.warmup + bc.steps)
-        modes = {
+        policies = {
             "stream": base,
             "no-kv": _make_policy(bc, h, use_kv_cache=False),
             "recompute": _make_policy(bc, h, recompute_history=True),
         }
-        for name, pol in modes.items():
-            if pol is not base:
-                pol.load_state_dict(base.state_dict())
-            with torch.no_grad():
-                r = _run_mode(pol, obs, bc, f"H={h} {name}")
-            rows.append({"H": h, "mode": name, "seq_len": base.layout.length + 3, **r})
-        ref = next(r for r in rows if r["H"] == h and r["mode"] == "stream")
-        for r in rows:
-            if r["H"] == h:
-                r["ratio"] = r["step_ms"] / ref["step_ms"]
+        for pol in policies.values():
+            pol.load_state_dict(base.state_dict())
+        with torch.no_grad():
+            res = _run_modes(policies, obs, bc, h)
+        for name, r in res.items():
+            ratio = r["step_ms"] / res["stream"]["step_ms"]
+            rows.append({"H": h, "mode": name, "seq_len": base.layout.length + 3, "ratio": ratio, **r})
     return rows
 
 
@@ -149,6 +150,8 @@ def table(rows: list[dict], bc: BenchConfig) -> str:
     lines = [
         f"refertrack-bench policy: preset={bc.preset}, batch={bc.batch}, {bc.steps} steps, {bc.threads} thread(s), "
         f"device={bc.device} ({platform.processor() or platform.machine()}, torch {torch.__version__})",
+        "",
+        "Medians over the timed steps; the modes are stepped round-robin on the same observations.",
         "",
         "| H | mode | tokens | ms/step | vision ms | vision share | LLM pass 1 ms | LLM pass 2 ms | x stream |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -162,6 +165,111 @@ def table(rows: list[dict], bc: BenchConfig) -> str:
     return "\n".join(lines)
 
 
+PROBE_COLOURS = {"red": (0.85, 0.1, 0.1), "blue": (0.1, 0.2, 0.85), "green": (0.1, 0.7, 0.2), "yellow": (0.9, 0.8, 0.1)}
+
+
+@dataclasses.dataclass
+class ProbeConfig:
+    seconds: float = 90.0  # training wall time per encoder
+    batch: int = 16  # training batch
+    image_size: int = 64  # probe frames (square)
+    num_slots: int = 4  # K
+    no_exist_rate: float = 0.15  # samples whose named colour is absent
+    eval_samples: int = 256  # held-out samples
+    lr: float = 2e-3  # AdamW lr for every group
+
+
+def _probe_batch(pc: ProbeConfig, gen: torch.Generator, n: int) -> dict:
+    """Coloured people (bars) on a noisy background; the instruction names the target's top colour."""
+    names = list(PROBE_COLOURS)
+    k, s = pc.num_slots, pc.image_size
+    img = 0.4 + 0.1 * torch.rand(n, 3, s, s, generator=gen)
+    boxes, valid = torch.zeros(n, k, 4), torch.zeros(n, k)
+    slot = torch.full((n,), k, dtype=torch.long)
+    attrs = torch.full((n, len(schema.ATTRIBUTES)), -1, dtype=torch.long)
+    tasks = []
+    for i in range(n):
+        m = int(torch.randint(1, k, (1,), generator=gen))
+        cols = torch.randperm(len(names), generator=gen)[: m + 1].tolist()  # the last one may be the absent colour
+        rows = torch.randperm(k, generator=gen)[:m].tolist()
+        for j, (row, c) in enumerate(zip(rows, cols[:m])):
+            x0 = (j + float(torch.rand(1, generator=gen)) * 0.5) / m * 0.9
+            w, h = 0.08 + 0.06 * float(torch.rand(1, generator=gen)), 0.3 + 0.3 * float(torch.rand(1, generator=gen))
+            y0 = float(torch.rand(1, generator=gen)) * (1 - h)
+            boxes[i, row] = torch.tensor([x0, y0, x0 + w, y0 + h])
+            valid[i, row] = 1
+            px = (boxes[i, row] * s).round().long().tolist()
+            img[i, :, px[1] : max(px[3], px[1] + 1), px[0] : max(px[2], px[0] + 1)] = torch.tensor(
+                PROBE_COLOURS[names[c]]
+            ).view(3, 1, 1)
+        absent = float(torch.rand(1, generator=gen)) < pc.no_exist_rate and len(cols) > m
+        pick = m if absent else int(torch.randint(0, m, (1,), generator=gen))
+        colour = names[cols[pick]]
+        if not absent:
+            slot[i] = rows[pick]
+            attrs[i, 0] = schema.ATTRIBUTES["top_color"].index(colour)
+        tasks.append(f"Follow the person wearing a {colour} top.")
+    two = lambda x: torch.stack([x, x], dim=1)  # noqa: E731  (H = 2: the frame is its own history)
+    return {
+        schema.IMAGE_KEY: two(img),
+        f"{schema.IMAGE_KEY}_is_pad": torch.tensor([[True, False]]).expand(n, 2),
+        schema.CATALOG_BOXES_KEY: two(boxes),
+        schema.CATALOG_VALID_KEY: two(valid),
+        schema.TARGET_SLOT_KEY: two(slot.unsqueeze(-1)),
+        schema.TARGET_BOX_KEY: torch.zeros(n, 2, 4),
+        schema.TARGET_ATTRS_KEY: two(attrs),
+        schema.ACTION_KEY: torch.zeros(n, 8, 3),
+        schema.TASK_KEY: tasks,
+    }
+
+
+def probe_encoders(pc: ProbeConfig, threads: int) -> str:
+    """Trains the tiny preset with the CNN and with tiny SigLIP+DINO for the same wall time; held-out refer accuracy."""
+    torch.set_num_threads(threads)
+    eval_batch = _probe_batch(pc, torch.Generator().manual_seed(123), pc.eval_samples)
+    lines = [
+        f"encoder probe: {pc.seconds:.0f} s of training each, batch {pc.batch}, {pc.image_size} px, K={pc.num_slots}, "
+        f"{threads} thread(s); held-out refer accuracy on {pc.eval_samples} samples",
+        "",
+        "| encoder | steps | samples/s | refer acc | NO_EXIST share |",
+        "|---|---|---|---|---|",
+    ]
+    for backbone in ("cnn", "hf"):
+        torch.manual_seed(0)
+        policy = _make_policy(
+            BenchConfig(),
+            2,
+            vision_backbone=backbone,
+            image_size=pc.image_size,
+            num_slots=pc.num_slots,
+            tiny_vit_patch_size=8,
+            wrong_target_rate=0.0,
+        )
+        policy.train()
+        opt = torch.optim.AdamW([{**g, "lr": pc.lr} for g in policy.get_optim_params()])
+        gen = torch.Generator().manual_seed(1)
+        steps, t0 = 0, time.perf_counter()
+        with tqdm(desc=f"probe {backbone}", leave=False) as bar:
+            while time.perf_counter() - t0 < pc.seconds:
+                loss, _ = policy.forward(_probe_batch(pc, gen, pc.batch))
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                steps += 1
+                bar.update(1)
+        elapsed = time.perf_counter() - t0
+        policy.eval()
+        with torch.no_grad():
+            out = policy.predict_window(eval_batch)
+        pred = out["refer_logits"].argmax(-1)
+        acc = (pred == out["slot_label"]).float().mean().item()
+        none = (out["slot_label"] == pc.num_slots).float().mean().item()
+        lines.append(
+            f"| {backbone} | {steps} | {steps * pc.batch / elapsed:.0f} | {100 * acc:.1f}% | {100 * none:.0f}% |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="refertrack-bench policy", description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default=BenchConfig.preset, choices=["tiny", "paper"])
@@ -170,7 +278,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--histories", default=",".join(map(str, BenchConfig.histories)), help="comma-separated H values")
     ap.add_argument("--threads", type=int, default=BenchConfig.threads)
     ap.add_argument("--device", default=BenchConfig.device)
+    ap.add_argument("--probe-encoders", type=float, default=0.0, metavar="SECONDS", help="instead: CNN vs tiny ViTs")
     a = ap.parse_args(argv)
+    if a.probe_encoders > 0:
+        print(probe_encoders(ProbeConfig(seconds=a.probe_encoders), a.threads))
+        return
     if a.steps < 1:
         raise SystemExit(f"--steps must be >= 1, got {a.steps}")
     histories = tuple(int(x) for x in a.histories.split(","))

@@ -137,6 +137,7 @@ class RefertrackConfig(PreTrainedConfig):
     fallback_stop: bool = True  # command zero velocity when the answer is <NO_EXIST>
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
+    wrong_target_max_iou: float = 0.5  # a "wrong" box must overlap the target's box less than this IoU
 
     # --- ours, beyond the paper (off here; on in the tiny preset) ---
     catalog_appearance: str | None = (

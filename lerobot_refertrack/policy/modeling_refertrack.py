@@ -76,6 +76,15 @@ def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
     return llm
 
 
+def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """IoU of xyxy boxes, broadcast over the leading dims: (..., 4), (..., 4) -> (...)."""
+    lt = torch.maximum(a[..., :2], b[..., :2])
+    rb = torch.minimum(a[..., 2:], b[..., 2:])
+    inter = (rb - lt).clamp(min=0).prod(-1)
+    area = lambda x: (x[..., 2:] - x[..., :2]).clamp(min=0).prod(-1)  # noqa: E731
+    return inter / (area(a) + area(b) - inter).clamp(min=1e-9)
+
+
 class FrameIndicator(nn.Module):
     """TVI: a learned base + MLP(sin, cos of the view angle) + MLP(time index in the window)."""
 
@@ -294,10 +303,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             qa = out["is_qa"]
             if qa.any():
                 lm_logits = self.llm.lm_head(out["h_answer"][qa].to(self.llm.dtype)).float()  # (Bq, 2, V)
-                tgt = torch.stack(
-                    [self.slot_vocab_ids[out["slot_label"][qa]], torch.full_like(out["slot_label"][qa], 0)], dim=1
-                )
-                tgt[:, 1] = self.token_ids[REFER_CLOSE]
+                label = out["slot_label"][qa]
+                tgt = torch.stack([self.slot_vocab_ids[label], torch.full_like(label, self.token_ids[REFER_CLOSE])], 1)
                 text = F.cross_entropy(lm_logits.flatten(0, 1), tgt.flatten())
                 loss = loss + cfg.text_loss_weight * text
                 logs["loss_text"] = text.item()
@@ -349,7 +356,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         hit = (torch.rand(boxes.shape[:2], device=boxes.device) < cfg.wrong_target_rate) & (boxes.abs().sum(-1) > 0)
         if not hit.any():
             return boxes
-        other = valid.bool() & ((cat - boxes.unsqueeze(2)).abs().sum(-1) > 1e-6)  # (B, H-1, K) other people
+        other = valid.bool() & (box_iou(cat, boxes.unsqueeze(2)) < cfg.wrong_target_max_iou)  # (B, H-1, K) others
         scores = torch.rand(other.shape, device=boxes.device).masked_fill(~other, -1.0)
         pick = scores.argmax(-1)  # (B, H-1)
         wrong = torch.gather(cat, 2, pick[..., None, None].expand(-1, -1, 1, 4)).squeeze(2)  # (B, H-1, 4)

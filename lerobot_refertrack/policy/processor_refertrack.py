@@ -94,7 +94,13 @@ class RefertrackCatalogProcessorStep(ObservationProcessorStep):
         # validate the real rows before fitting (a NaN must not be sorted away silently)
         n = boxes.shape[1]
         check_catalog(boxes, valid, n, schema.CATALOG_BOXES_KEY)
-        boxes, valid, tid = fit_catalog(boxes, valid, tid, self.num_slots)
+        if n != self.num_slots:  # cut (build_catalog rules: K largest) or pad; K rows keep their order
+            boxes, valid, tid = fit_catalog(boxes, valid, tid, self.num_slots)
+        else:
+            boxes = boxes * valid.unsqueeze(-1)
+            tid = (
+                torch.full(valid.shape, -1, dtype=torch.long) if tid is None else tid.long().masked_fill(valid == 0, -1)
+            )
         obs[schema.CATALOG_BOXES_KEY], obs[schema.CATALOG_VALID_KEY] = boxes, valid
         obs[schema.CATALOG_TRACK_ID_KEY] = tid
         return obs

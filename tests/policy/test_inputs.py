@@ -125,3 +125,9 @@ def test_unknown_words_and_aux_without_roi():
         RefertrackConfig(preset="tiny", device="cpu", catalog_appearance="none", aux_attribute_loss_weight=1.0)
     cfg = RefertrackConfig(preset="tiny", device="cpu", catalog_appearance="none")  # aux follows RoI off
     assert cfg.aux_attribute_loss_weight == 0.0
+
+
+def test_a_full_catalog_keeps_its_row_order(pre):
+    boxes = torch.tensor([[0.0, 0.0, 0.1, 0.1], [0.0, 0.0, 0.5, 0.5], [0.2, 0.2, 0.3, 0.3], [0.0, 0.0, 0.0, 0.0]])
+    out = pre(_obs(boxes, torch.tensor([1.0, 1.0, 1.0, 0.0])))
+    assert torch.equal(out[schema.CATALOG_BOXES_KEY][0], boxes)  # slot k is still row k of the env's catalog

@@ -310,13 +310,13 @@ def _line_free(a: np.ndarray, b: np.ndarray, free: np.ndarray, grid: OccupancyGr
 
 
 def simplify_path(pts: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> np.ndarray:
-    """Drops waypoints while the straight line between the kept ones stays in ``free`` (string pulling)."""
+    """Drops waypoints while the straight line from the last kept one stays in ``free`` (greedy string pulling)."""
     out = [pts[0]]
     i = 0
     while i < len(pts) - 1:
-        j = len(pts) - 1
-        while j > i + 1 and not _line_free(pts[i], pts[j], free, grid):
-            j -= 1
+        j = i + 1
+        while j + 1 < len(pts) and _line_free(pts[i], pts[j + 1], free, grid):
+            j += 1
         out.append(pts[j])
         i = j
     return np.array(out)

@@ -99,3 +99,112 @@ def test_lerobot_preprocessing_gives_the_schema_keys():
         assert reward.shape == (2,) and "following" in info and "collision" in info
     finally:
         vec.close()
+
+
+def test_catalog_matches_the_ground_truth(make_env):
+    env = make_env("DT", suite=None)
+    seen_target = 0
+    for seed in (2, 3):
+        obs, _ = env.reset(seed=seed)
+        for t in range(12):
+            det = env.unwrapped.sim_state().detections
+            valid = obs["catalog.valid"] > 0
+            assert valid.sum() == min(len(det.ids), 20)
+            assert set(obs["catalog.track_id"][valid].tolist()) == set(det.ids.tolist())
+            ti = det.target_index
+            if ti is not None:
+                seen_target += 1
+                row = int(np.flatnonzero(obs["catalog.track_id"] == det.ids[ti])[0])
+                box = obs["catalog.boxes"][row]
+                assert 0.0 <= box[0] < box[2] <= 1.0 and 0.0 <= box[1] < box[3] <= 1.0
+                assert np.allclose(box * 96, det.boxes_px[ti], atol=1e-4)
+            obs, *_ = env.step(np.array([0.0, 0.0, 0.4 if t % 4 else -0.4], np.float32))
+    assert seen_target > 0
+
+
+def test_at_first_frame_shows_only_the_target(make_env):
+    env = make_env("AT", suite=None)
+    for seed in (0, 1, 2):
+        env.reset(seed=seed)
+        det = env.unwrapped.sim_state().detections
+        assert det.is_target.all() and len(det.ids) <= 1
+
+
+def test_detector_callable_is_used(make_env):
+    calls = []
+
+    def drop_all(boxes, ids, visible, rng):
+        calls.append(len(ids))
+        return boxes[:0], ids[:0]
+
+    env = EvtTrackEnv(task="STT", image_size=96, detector=drop_all)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert calls and obs["catalog.valid"].sum() == 0
+    finally:
+        env.close()
+
+
+def _run(env, policy, seed):
+    obs, info = env.reset(seed=seed)
+    for _ in range(400):
+        obs, reward, term, trunc, info = env.step(policy(env.unwrapped.sim_state()))
+        if term or trunc:
+            return term, trunc, info, env.unwrapped.sim_state().step
+    raise AssertionError("episode did not end within 400 steps")
+
+
+def _toward_target(s):
+    v = s.target.position - s.robot.position
+    bearing = (np.arctan2(v[1], v[0]) - s.robot.yaw + np.pi) % (2 * np.pi) - np.pi
+    return np.array([1.5 * max(0.0, np.cos(bearing)), 0.0, np.clip(3 * bearing, -1.5, 1.5)], np.float32)
+
+
+def test_episode_ends_on_collision():
+    env = EvtTrackEnv(task="STT", image_size=96)
+    try:
+        term, trunc, info, steps = _run(env, _toward_target, seed=0)
+        assert term and not trunc and info["end_reason"] == "collision" and info["collision"]
+        assert info["cr"] == 1.0 and info["sr"] == 0.0 and not info["is_success"] and steps < 60
+    finally:
+        env.close()
+
+
+def test_episode_ends_when_lost():
+    from lerobot_refertrack.sim.env import SimConfig
+    from lerobot_refertrack.sim.metrics import MetricConfig
+
+    env = EvtTrackEnv(task="STT", image_size=96, config=SimConfig(metrics=MetricConfig(lost_distance_m=1.5)))
+    try:
+        spin = lambda s: np.array([0.0, 0.0, 1.5], np.float32)  # noqa: E731  (the target leaves the view)
+        term, _, info, steps = _run(env, spin, seed=4)
+        assert term and info["end_reason"] == "lost" and steps == 21 and info["sr"] == 0.0
+        assert 0.0 <= info["tr"] < 0.5
+    finally:
+        env.close()
+
+
+def test_episode_ends_after_route_and_wait():
+    from lerobot_refertrack.sim.env import SimConfig
+    from lerobot_refertrack.sim.episodes import EpisodeConfig
+
+    cfg = SimConfig(episode=EpisodeConfig(route_length_m=(1.0, 1.2)))
+    env = EvtTrackEnv(task="STT", image_size=96, config=cfg)
+    try:
+        stay = lambda s: np.zeros(3, np.float32)  # noqa: E731
+        term, _, info, steps = _run(env, stay, seed=4)
+        ep = env.unwrapped.episode
+        assert term and info["end_reason"] == "route_end"
+        assert env.unwrapped.humans[0].finished_steps == ep.wait_steps and 5 <= ep.wait_steps <= 15
+        assert info["is_success"] == bool(info["sr"])
+    finally:
+        env.close()
+
+
+def test_truncates_at_the_step_cap():
+    env = EvtTrackEnv(task="STT", image_size=96, max_steps=12)
+    try:
+        term, trunc, info, steps = _run(env, lambda s: np.zeros(3, np.float32), seed=0)
+        assert trunc and not term and steps == 12 and info["end_reason"] == "max_steps"
+    finally:
+        env.close()

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import FreezeAfterEpisodeEnd
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.sim import GYM_NAMESPACE
 from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
 from lerobot_refertrack.sim.episodes import SPLITS
+from lerobot_refertrack.sim.wrappers import FinalInfoRecorder
 
 
 @EnvConfig.register_subclass("evt_track")
@@ -41,6 +44,8 @@ class EvtTrackEnvConfig(EnvConfig):
             "catalog.track_id": schema.CATALOG_TRACK_ID_KEY,
         }
     )
+
+    freeze_after_end: bool = True  # replay a finished sub-env's last step instead of simulating a discarded episode
 
     def __post_init__(self) -> None:
         if self.task not in SPLITS:
@@ -80,3 +85,20 @@ class EvtTrackEnvConfig(EnvConfig):
             "max_steps": self.episode_length,
             "render_mode": self.render_mode,
         }
+
+    def make_one(self) -> gym.Env:
+        """One sub-env: the registered env, its final infos recorded, frozen after its episode ends."""
+        env = FinalInfoRecorder(gym.make(self.gym_id, disable_env_checker=self.disable_env_checker, **self.gym_kwargs))
+        return FreezeAfterEpisodeEnd(env) if self.freeze_after_end else env
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        """``{"evt_track": {0: VectorEnv}}`` of ``n_envs`` sub-envs, auto-reset in the same step (as LeRobot's eval)."""
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        fns = [self.make_one for _ in range(n_envs)]
+        mode = gym.vector.AutoresetMode.SAME_STEP
+        if use_async_envs and n_envs > 1:
+            vec = gym.vector.AsyncVectorEnv(fns, autoreset_mode=mode, context="forkserver")
+        else:
+            vec = gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+        return {self.type: {0: vec}}

@@ -1,0 +1,153 @@
+"""``refertrack-eval``: SR / TR / CR per split in the EVT-Bench table format, on the packaged val suites.
+
+A LeRobot policy (``--policy.path``-style directory or hub id) runs through LeRobot's own ``eval_policy`` (the same
+rollout as ``lerobot-eval``, batched over a vector env); each sub-env records its episodes' final infos
+(``sim/wrappers.py``), which are aggregated here. Any other controller can be scored with ``run_callable``.
+
+    refertrack-eval --policy-path outputs/train/refertrack_tiny/checkpoints/last/pretrained_model \\
+        --splits STT,DT,AT --image-size 128 --n-episodes 100 --batch-size 2 --device cpu
+
+torch and lerobot's eval are imported only when a policy is evaluated: the rest of this room stays torch-free.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_refertrack.sim.episodes import SPLITS
+from lerobot_refertrack.sim.metrics import BenchResult, aggregate, format_table
+
+NEW_ROLLOUT_OPTION = "lerobot_new_rollout"  # lerobot.envs.utils.NEW_ROLLOUT_OPTION (kept here to stay torch-free)
+ActFn = Callable[[dict, "object"], np.ndarray]  # (batched obs, vector env) -> (B, 3) actions
+
+
+def collect_finals(vec, start_seed: int, n_episodes: int) -> list[dict]:
+    """The recorded final infos of the episodes seeded ``start_seed .. start_seed + n_episodes - 1``, by seed."""
+    finals = [f for per_env in vec.call("pop_final_infos") for f in per_env]
+    wanted = {s: None for s in range(start_seed, start_seed + n_episodes)}
+    for f in finals:
+        if f["seed"] in wanted and wanted[f["seed"]] is None:
+            wanted[f["seed"]] = f
+    missing = [s for s, f in wanted.items() if f is None]
+    if missing:
+        raise RuntimeError(f"no final info for episode seeds {missing[:5]} (of {len(missing)}); did they run?")
+    return [wanted[s] for s in sorted(wanted)]
+
+
+def run_callable(vec, act: ActFn, n_episodes: int, start_seed: int = 0) -> list[dict]:
+    """Runs ``n_episodes`` in batches over the vector env with a numpy controller; returns their final infos."""
+    n_envs = vec.num_envs
+    for b in tqdm(range(0, n_episodes, n_envs), desc="episodes", leave=False):
+        seeds = [start_seed + b + i for i in range(n_envs)]
+        obs, _ = vec.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
+        done = np.zeros(n_envs, dtype=bool)
+        while not done.all():
+            obs, _, term, trunc, _ = vec.step(act(obs, vec))
+            done |= term | trunc
+    return collect_finals(vec, start_seed, n_episodes)
+
+
+def eval_lerobot_policy(
+    policy_path: str,
+    splits: list[str],
+    image_size: int,
+    n_episodes: int,
+    batch_size: int,
+    device: str,
+    start_seed: int = 0,
+    detector: str = "gt",
+    phrasing: str = "train",
+    videos_dir: Path | None = None,
+    max_videos: int = 0,
+) -> dict[str, tuple[BenchResult, list[dict]]]:
+    """Evaluates a pretrained LeRobot policy on each split's val suite through ``lerobot_eval.eval_policy``."""
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.envs.factory import make_env_pre_post_processors
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy
+
+    from lerobot_refertrack.sim.config import EvtTrackEnvConfig
+
+    policy_cfg = PreTrainedConfig.from_pretrained(policy_path)
+    policy_cfg.pretrained_path = policy_path
+    policy_cfg.device = device
+    out = {}
+    for split in splits:
+        env_cfg = EvtTrackEnvConfig(task=split, image_size=image_size, detector=detector, phrasing=phrasing)
+        vec = env_cfg.create_envs(batch_size)[env_cfg.type][0]
+        try:
+            policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
+            policy.eval()
+            pre, post = make_pre_post_processors(
+                policy_cfg=policy_cfg,
+                pretrained_path=policy_path,
+                preprocessor_overrides={"device_processor": {"device": device}},
+            )
+            env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
+            with torch.no_grad():
+                eval_policy(
+                    vec,
+                    policy,
+                    env_pre,
+                    env_post,
+                    pre,
+                    post,
+                    n_episodes=n_episodes,
+                    max_episodes_rendered=max_videos if videos_dir else 0,
+                    videos_dir=(videos_dir / split) if videos_dir else None,
+                    start_seed=start_seed,
+                )
+            finals = collect_finals(vec, start_seed, n_episodes)
+        finally:
+            vec.close()
+        out[split] = (aggregate(finals), finals)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="refertrack-eval", description="EVT-Bench SR / TR / CR per split on evt_track")
+    ap.add_argument("--policy-path", required=True, help="a pretrained LeRobot policy directory or hub id")
+    ap.add_argument("--splits", default="STT,DT,AT", help="comma-separated splits among STT, DT, AT")
+    ap.add_argument("--image-size", type=int, default=384, help="camera side in pixels (the CPU setups use 128)")
+    ap.add_argument("--n-episodes", type=int, default=100, help="episodes per split (the val suites hold 100)")
+    ap.add_argument("--batch-size", type=int, default=1, help="sub-envs of the vector env")
+    ap.add_argument("--device", default="cpu", help="torch device for the policy")
+    ap.add_argument("--detector", default="gt", help="'gt' or 'module:attr' naming a detector callable")
+    ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
+    ap.add_argument("--method", default="policy", help="row label of the table")
+    ap.add_argument("--output", type=Path, default=None, help="write the per-episode final infos here (JSON)")
+    ap.add_argument("--videos-dir", type=Path, default=None, help="write up to --max-videos mp4s per split here")
+    ap.add_argument("--max-videos", type=int, default=2, help="videos per split when --videos-dir is given")
+    args = ap.parse_args(argv)
+    splits = [s.strip() for s in args.splits.split(",") if s.strip()]
+    bad = [s for s in splits if s not in SPLITS]
+    if bad or not splits:
+        raise SystemExit(f"unknown splits {bad or args.splits!r}; expected a comma-separated subset of {SPLITS}")
+    res = eval_lerobot_policy(
+        args.policy_path,
+        splits,
+        args.image_size,
+        args.n_episodes,
+        args.batch_size,
+        args.device,
+        detector=args.detector,
+        phrasing=args.phrasing,
+        videos_dir=args.videos_dir,
+        max_videos=args.max_videos,
+    )
+    print(format_table({s: r for s, (r, _) in res.items()}, method=args.method))
+    if args.output:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        payload = {s: {"sr": r.sr, "tr": r.tr, "cr": r.cr, "episodes": f} for s, (r, f) in res.items()}
+        args.output.write_text(json.dumps(payload, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

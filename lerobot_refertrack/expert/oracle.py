@@ -110,16 +110,47 @@ class OracleExpert:
             self._static_key = key
         return self._static_blocked
 
+    def _blocked(self, state, with_target: bool) -> np.ndarray:
+        """The planning grid: inflated static obstacles, distractors and (optionally) the target as discs."""
+        c = self.config
+        others = [h for h in state.humans if not h.is_target]
+        centres = [h.position for h in others]
+        radii = [h.radius + state.robot_radius + c.human_clearance for h in others]
+        if with_target:
+            centres.append(state.target.position)
+            radii.append(c.target_clearance)
+        return block_discs(self._static(state), state.grid, centres, radii)
+
+    def choose_goal(self, state, walking: bool) -> np.ndarray:
+        """The follow point: ``follow_goal`` when it is free and sees the target; otherwise the point
+        ``follow_distance`` before the target along the shortest path to it (around the corner that hid it)."""
+        c, grid = self.config, state.grid
+        p = np.asarray(state.robot.position, dtype=np.float64)
+        tgt = np.asarray(state.target.position, dtype=np.float64)
+        goal = follow_goal(tgt, float(state.target.yaw), walking, p, c.follow_distance)
+        blocked = self._blocked(state, with_target=False)
+        cell = grid.world_to_cell(goal)
+        free = bool(grid.in_bounds(cell)) and not blocked[cell[0], cell[1]]
+        if free and geo.line_of_sight(grid.occupied, grid.origin, grid.resolution, goal, tgt):
+            return goal
+        rows, cols = blocked.shape
+        start = grid.world_to_cell(p)
+        start = (min(max(int(start[0]), 0), rows - 1), min(max(int(start[1]), 0), cols - 1))
+        end = geo.nearest_free_cell(blocked, tuple(int(v) for v in grid.world_to_cell(tgt)))
+        blocked[start] = False
+        cells = None if end is None else geo.astar(blocked, start, end, c.max_expansions)
+        if cells is None or len(cells) < 2:
+            return goal
+        path = grid.cell_to_world(cells)
+        path[-1] = tgt
+        dense = geo.densify(path, c.path_spacing)
+        return dense[geo.point_at_distance_from_end(dense, c.follow_distance)]
+
     def plan(self, state, goal_xy: np.ndarray) -> np.ndarray:
         """A densified world path ``(M, 2)`` from the robot to the free cell nearest ``goal_xy`` (straight line when
         A* finds none)."""
         c, grid = self.config, state.grid
-        tgt = state.target
-        centres = [tgt.position] + [h.position for h in state.humans if not h.is_target]
-        radii = [c.target_clearance] + [
-            h.radius + state.robot_radius + c.human_clearance for h in state.humans if not h.is_target
-        ]
-        blocked = block_discs(self._static(state), grid, centres, radii)
+        blocked = self._blocked(state, with_target=True)
         start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
         rows, cols = blocked.shape
         start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
@@ -144,7 +175,7 @@ class OracleExpert:
         to_target = np.asarray(tgt.position, dtype=np.float64) - p
         dist = float(np.hypot(*to_target))
         walking = tgt.status == "walking" and float(np.hypot(*tgt.velocity)) > 0.05
-        goal = follow_goal(np.asarray(tgt.position, float), float(tgt.yaw), walking, p, c.follow_distance)
+        goal = self.choose_goal(state, walking)
 
         if self._path is None or self._steps_since_plan >= c.replan_every:
             self._path = self.plan(state, goal)

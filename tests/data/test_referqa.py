@@ -1,8 +1,9 @@
 """Refer-QA synthesis: composition geometry, the dataset it writes, and the errors on bad input."""
 
 import json
+import sys
+from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -11,22 +12,8 @@ from lerobot_refertrack.data.dataset_io import staging_path
 from lerobot_refertrack.data.referqa import ReferQAConfig, compose, qa_frames, write_referqa
 from lerobot_refertrack.data.sources import SynthPedesSource
 
-COLORS = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (0, 255, 255)]
-
-
-def make_synth_pedes(root, n=5):
-    """A tiny folder in the SYNTH-PEDES layout: n single-colour people, two backgrounds, a caption JSON."""
-    (root / "Part1").mkdir(parents=True)
-    (root / "backgrounds").mkdir()
-    entries = []
-    for i in range(n):
-        img = np.full((64, 32, 3), COLORS[i % len(COLORS)], dtype=np.uint8)
-        cv2.imwrite(str(root / "Part1" / f"{i}.jpg"), img[..., ::-1])
-        entries.append({"id": i, "file_path": f"Part1/{i}.jpg", "captions": [f"A person number {i}."]})
-    for j in range(2):
-        cv2.imwrite(str(root / "backgrounds" / f"bg{j}.png"), np.full((300, 500, 3), 40 * j, dtype=np.uint8))
-    (root / "synthpedes-dataset.json").write_text(json.dumps(entries))
-    return root
+sys.path.insert(0, str(Path(__file__).parent))
+from referqa_fixtures import COLORS, make_synth_pedes  # noqa: E402
 
 
 def test_composition_has_non_overlapping_people_and_one_absent(tmp_path):

@@ -1,0 +1,154 @@
+"""``refertrack-mix``: one LeRobotDataset mixing navigation and Refer-QA frames at a ratio, for ``lerobot-train``.
+
+LeRobot 0.6.1's ``make_dataset`` refuses several datasets (``MultiLeRobotDataset`` "isn't supported for now"), and
+its trainer samples frames uniformly. So the co-training mix is a dataset: every navigation episode, plus Refer-QA
+episodes drawn (seeded; with replacement only when there are too few) until the QA frames are ``qa_per_nav`` times
+the navigation frames (1.0 = the paper's 1:1). The QA draw is re-written into a staging dataset, then both are merged
+with LeRobot's ``aggregate_datasets`` into ``--output`` (published only when complete)::
+
+    refertrack-mix --nav outputs/datasets/evt_nav --qa outputs/datasets/referqa --output outputs/datasets/mix
+    lerobot-train --policy.type=refertrack --dataset.repo_id=local/mix --dataset.root=outputs/datasets/mix ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, read_features, schema_mismatch, staging_path
+
+
+@dataclass
+class MixConfig:
+    nav: str  # navigation dataset root (refertrack-collect)
+    qa: str  # Refer-QA dataset root (refertrack-referqa)
+    output: str  # mixed dataset root
+    qa_per_nav: float = 1.0  # QA frames per navigation frame (the paper mixes 1:1)
+    seed: int = 0  # seed of the QA episode draw
+    repo_id: str = "local/refertrack_mix"  # LeRobot repo id written into the metadata
+    overwrite: bool = False  # replace an existing mixed dataset with the same schema
+
+    def __post_init__(self) -> None:
+        if not self.qa_per_nav > 0:
+            raise ValueError(f"qa_per_nav must be > 0, got {self.qa_per_nav}")
+
+
+def schema_of(root: Path) -> tuple[int, int]:
+    """(K, image size) of a dataset written in ``schema.dataset_features`` layout; errors name the root."""
+    feats = read_features(root)
+    for key in (schema.CATALOG_BOXES_KEY, schema.IMAGE_KEY):
+        if key not in feats:
+            raise ValueError(f"dataset {root} lacks feature {key!r}: not a refertrack dataset")
+    k = int(feats[schema.CATALOG_BOXES_KEY]["shape"][0])
+    size = int(feats[schema.IMAGE_KEY]["shape"][0])
+    problem = schema_mismatch(feats, schema.dataset_features(k, size))
+    if problem:
+        raise ValueError(f"dataset {root} does not follow the refertrack schema: {problem}")
+    return k, size
+
+
+def draw_episodes(lengths: np.ndarray, frames_needed: int, rng: np.random.Generator) -> list[int]:
+    """Episode indices whose lengths sum to about ``frames_needed``: a permutation, repeated when too short."""
+    if frames_needed <= 0:
+        return []
+    picks: list[int] = []
+    total = 0
+    while total < frames_needed:
+        for i in rng.permutation(len(lengths)):
+            picks.append(int(i))
+            total += int(lengths[i])
+            if total >= frames_needed:
+                break
+    return picks
+
+
+def copy_episodes(src_root: Path, episodes: list[int], dst_root: Path, repo_id: str) -> None:
+    """Re-writes ``episodes`` of the dataset at ``src_root`` (in that order, repeats allowed) into a new dataset."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    src = LeRobotDataset(f"{repo_id}_src", root=src_root)
+    feats = {k: v for k, v in src.meta.features.items() if k in schema.dataset_features(1, 16)}
+    dst = LeRobotDataset.create(repo_id, src.meta.fps, feats, root=dst_root, use_videos=True)
+    starts = np.asarray(src.meta.episodes["dataset_from_index"])
+    ends = np.asarray(src.meta.episodes["dataset_to_index"])
+    for ep in tqdm(episodes, desc="copy QA episodes", unit="ep"):
+        for idx in range(int(starts[ep]), int(ends[ep])):
+            item = src[idx]
+            frame = {}
+            for key, spec in feats.items():
+                v = item[key].numpy()
+                if spec["dtype"] in ("video", "image"):
+                    v = (np.clip(v.transpose(1, 2, 0), 0.0, 1.0) * 255.0).round().astype(np.uint8)  # CHW [0,1] -> HWC
+                frame[key] = v.reshape(spec["shape"]).astype(
+                    spec["dtype"] if spec["dtype"] not in ("video", "image") else np.uint8
+                )
+            frame[schema.TASK_KEY] = item["task"]
+            dst.add_frame(frame)
+        dst.save_episode()
+    dst.finalize()
+
+
+def mix(config: MixConfig) -> dict:
+    """Builds the mixed dataset (module docstring); returns a summary with the achieved ratio."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    nav, qa, out = Path(config.nav), Path(config.qa), Path(config.output)
+    for name, root in (("nav", nav), ("qa", qa)):
+        if not root.is_dir():
+            raise FileNotFoundError(f"--{name} dataset root {root} does not exist")
+    k_nav, s_nav = schema_of(nav)
+    k_qa, s_qa = schema_of(qa)
+    if (k_nav, s_nav) != (k_qa, s_qa):
+        raise ValueError(f"nav {nav} has K={k_nav}, image {s_nav}; qa {qa} has K={k_qa}, image {s_qa}: they must match")
+    features = schema.dataset_features(k_nav, s_nav)
+    if out.exists() and not config.overwrite:
+        raise FileExistsError(f"output root {out} already exists; pass --overwrite to replace it")
+    nav_meta = LeRobotDatasetMetadata(f"{config.repo_id}_nav", root=nav)
+    qa_meta = LeRobotDatasetMetadata(f"{config.repo_id}_qa", root=qa)
+    lengths = np.asarray(qa_meta.episodes["length"])
+    needed = int(round(config.qa_per_nav * nav_meta.total_frames))
+    picks = draw_episodes(lengths, needed, np.random.default_rng(config.seed))
+    qa_draw = staging_path(out.parent / f"{out.name}_qa_draw")
+    if qa_draw.exists():
+        shutil.rmtree(qa_draw)
+    try:
+        copy_episodes(qa, picks, qa_draw, f"{config.repo_id}_qa_draw")
+        merge_lerobot_datasets([nav, qa_draw], out, config.repo_id, features)
+    finally:
+        shutil.rmtree(qa_draw, ignore_errors=True)
+    qa_frames = int(lengths[picks].sum())
+    summary = {
+        "nav_frames": int(nav_meta.total_frames),
+        "qa_frames": qa_frames,
+        "qa_per_nav": qa_frames / max(int(nav_meta.total_frames), 1),
+        "qa_episodes_drawn": len(picks),
+        "qa_episodes_available": int(qa_meta.total_episodes),
+        "qa_repeated": len(picks) > len(set(picks)),
+    }
+    (out / "meta" / "mix_summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="refertrack-mix", description=__doc__.split("\n")[0])
+    p.add_argument("--nav", required=True, help="navigation dataset root")
+    p.add_argument("--qa", required=True, help="Refer-QA dataset root")
+    p.add_argument("--output", required=True, help="mixed dataset root")
+    p.add_argument("--qa_per_nav", type=float, default=1.0, help="QA frames per navigation frame (1.0 = 1:1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repo_id", default=MixConfig.repo_id)
+    p.add_argument("--overwrite", action="store_true")
+    a = p.parse_args(argv)
+    summary = mix(MixConfig(a.nav, a.qa, a.output, a.qa_per_nav, a.seed, a.repo_id, a.overwrite))
+    print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()

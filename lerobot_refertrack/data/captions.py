@@ -20,6 +20,11 @@ def attribute_values(attributes: np.ndarray) -> dict[str, str]:
     return out
 
 
+def article(word: str) -> str:
+    """``an`` before a vowel sound (by its first letter), else ``a``."""
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
 def caption_from_attributes(attributes: np.ndarray, rng: np.random.Generator | None = None) -> str:
     """A noun phrase naming the clothes, then (when present) the headwear and bag; body traits with ``rng``'s coin.
 
@@ -29,7 +34,8 @@ def caption_from_attributes(attributes: np.ndarray, rng: np.random.Generator | N
     who = "person"
     if rng is not None and rng.uniform() < 0.3 and v["height"] != "average":
         who = f"{v['height']} person"
-    text = f"the {who} in a {v['top_color']} {v['top_kind']} and {v['bottom_color']} {v['bottom_kind']}"
+    top = f"{article(v['top_color'])} {v['top_color']} {v['top_kind']}"
+    text = f"the {who} in {top} and {v['bottom_color']} {v['bottom_kind']}"
     if v["headwear"] != "none":
         text += f", wearing a {v['headwear']}"
     if v["bag"] != "none":

@@ -140,6 +140,16 @@ def compose(source: PersonSource, rng: np.random.Generator, config: ReferQAConfi
     if len(picks) < need:
         raise ValueError(f"the source has fewer than {need} distinct identities; Refer-QA needs {need} per image")
     crops = [source.person(i, rng) for i in picks]
+    if c.add_negative:  # the absent person's caption must not also describe someone present
+        present = {crop.caption for crop in crops[:n]}
+        for _ in range(50):
+            if crops[n].caption not in present:
+                break
+            i = int(rng.integers(source.num_persons))
+            if source.identity(i) not in seen_ids:
+                crops[n] = source.person(i, rng)
+        else:
+            raise ValueError(f"no absent-person caption differs from the present ones ({sorted(present)})")
     background = source.background(int(rng.integers(source.num_backgrounds)), rng)
     image = bottom_square_crop(background, c.canvas_size, rng)
     base_w, base_h = c.base_size_frac[0] * c.canvas_size, c.base_size_frac[1] * c.canvas_size

@@ -165,7 +165,14 @@ def table(rows: list[dict], bc: BenchConfig) -> str:
     return "\n".join(lines)
 
 
-PROBE_COLOURS = {"red": (0.85, 0.1, 0.1), "blue": (0.1, 0.2, 0.85), "green": (0.1, 0.7, 0.2), "yellow": (0.9, 0.8, 0.1)}
+PROBE_COLOURS = {
+    "red": (0.85, 0.1, 0.1),
+    "blue": (0.1, 0.2, 0.85),
+    "green": (0.1, 0.7, 0.2),
+    "yellow": (0.9, 0.8, 0.1),
+    "purple": (0.55, 0.15, 0.6),
+    "orange": (0.95, 0.5, 0.1),
+}
 
 
 @dataclasses.dataclass
@@ -173,7 +180,8 @@ class ProbeConfig:
     seconds: float = 90.0  # training wall time per encoder
     batch: int = 16  # training batch
     image_size: int = 64  # probe frames (square)
-    num_slots: int = 4  # K
+    num_slots: int = 6  # K (up to K-1 people per image)
+    evals: int = 6  # held-out evaluations spread over the training time
     no_exist_rate: float = 0.15  # samples whose named colour is absent
     eval_samples: int = 256  # held-out samples
     lr: float = 2e-3  # AdamW lr for every group
@@ -194,7 +202,7 @@ def _probe_batch(pc: ProbeConfig, gen: torch.Generator, n: int) -> dict:
         rows = torch.randperm(k, generator=gen)[:m].tolist()
         for j, (row, c) in enumerate(zip(rows, cols[:m])):
             x0 = (j + float(torch.rand(1, generator=gen)) * 0.5) / m * 0.9
-            w, h = 0.08 + 0.06 * float(torch.rand(1, generator=gen)), 0.3 + 0.3 * float(torch.rand(1, generator=gen))
+            w, h = 0.05 + 0.05 * float(torch.rand(1, generator=gen)), 0.2 + 0.3 * float(torch.rand(1, generator=gen))
             y0 = float(torch.rand(1, generator=gen)) * (1 - h)
             boxes[i, row] = torch.tensor([x0, y0, x0 + w, y0 + h])
             valid[i, row] = 1
@@ -227,12 +235,15 @@ def probe_encoders(pc: ProbeConfig, threads: int) -> str:
     """Trains the tiny preset with the CNN and with tiny SigLIP+DINO for the same wall time; held-out refer accuracy."""
     torch.set_num_threads(threads)
     eval_batch = _probe_batch(pc, torch.Generator().manual_seed(123), pc.eval_samples)
+    marks = [pc.seconds * (i + 1) / pc.evals for i in range(pc.evals)]
+    none_share = float((eval_batch[schema.TARGET_SLOT_KEY][:, -1] == pc.num_slots).float().mean())
     lines = [
-        f"encoder probe: {pc.seconds:.0f} s of training each, batch {pc.batch}, {pc.image_size} px, K={pc.num_slots}, "
-        f"{threads} thread(s); held-out refer accuracy on {pc.eval_samples} samples",
+        f"encoder probe: tiny preset, {pc.seconds:.0f} s of training each, batch {pc.batch}, {pc.image_size} px, "
+        f"K={pc.num_slots}, {threads} thread(s); held-out refer accuracy on {pc.eval_samples} samples "
+        f"(NO_EXIST share {100 * none_share:.0f}%)",
         "",
-        "| encoder | steps | samples/s | refer acc | NO_EXIST share |",
-        "|---|---|---|---|---|",
+        "| encoder | steps | samples/s | " + " | ".join(f"acc @ {m:.0f} s" for m in marks) + " |",
+        "|---|---|---|" + "---|" * len(marks),
     ]
     for backbone in ("cnn", "hf"):
         torch.manual_seed(0)
@@ -245,28 +256,27 @@ def probe_encoders(pc: ProbeConfig, threads: int) -> str:
             tiny_vit_patch_size=8,
             wrong_target_rate=0.0,
         )
-        policy.train()
         opt = torch.optim.AdamW([{**g, "lr": pc.lr} for g in policy.get_optim_params()])
         gen = torch.Generator().manual_seed(1)
-        steps, t0 = 0, time.perf_counter()
+        steps, trained, accs = 0, 0.0, []
         with tqdm(desc=f"probe {backbone}", leave=False) as bar:
-            while time.perf_counter() - t0 < pc.seconds:
-                loss, _ = policy.forward(_probe_batch(pc, gen, pc.batch))
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                steps += 1
-                bar.update(1)
-        elapsed = time.perf_counter() - t0
-        policy.eval()
-        with torch.no_grad():
-            out = policy.predict_window(eval_batch)
-        pred = out["refer_logits"].argmax(-1)
-        acc = (pred == out["slot_label"]).float().mean().item()
-        none = (out["slot_label"] == pc.num_slots).float().mean().item()
-        lines.append(
-            f"| {backbone} | {steps} | {steps * pc.batch / elapsed:.0f} | {100 * acc:.1f}% | {100 * none:.0f}% |"
-        )
+            for mark in marks:
+                policy.train()
+                while trained < mark:
+                    t0 = time.perf_counter()
+                    loss, _ = policy.forward(_probe_batch(pc, gen, pc.batch))
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+                    trained += time.perf_counter() - t0
+                    steps += 1
+                    bar.update(1)
+                policy.eval()
+                with torch.no_grad():
+                    out = policy.predict_window(eval_batch)
+                accs.append((out["refer_logits"].argmax(-1) == out["slot_label"]).float().mean().item())
+        cells = " | ".join(f"{100 * a:.1f}%" for a in accs)
+        lines.append(f"| {backbone} | {steps} | {steps * pc.batch / trained:.0f} | {cells} |")
     return "\n".join(lines)
 
 

@@ -251,6 +251,8 @@ class RefertrackConfig(PreTrainedConfig):
         )
 
     def validate_features(self) -> None:
+        if not self.input_features:  # not known yet (a bare config): the policy reads the schema keys directly
+            return
         if schema.IMAGE_KEY not in self.input_features:
             raise ValueError(
                 f"refertrack needs the input feature {schema.IMAGE_KEY!r}; got {list(self.input_features)}"

@@ -20,11 +20,27 @@ FIND_PY = for c in python3.13 python3.12 python3; do \
 	  $$p -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null && { echo $$p; exit 0; }; \
 	done; exit 1
 
-.PHONY: setup test test-all lint format bench demo clean
+# System libraries: EGL/Mesa for MuJoCo's offscreen rendering, FFmpeg's for torchcodec's video decoding (without
+# them LeRobot falls back to PyAV after printing a traceback). Installed with apt-get when missing and we are root;
+# a failure here is reported, not fatal: rendering then falls back to osmesa and decoding to PyAV.
+SYSLIBS := libegl1 libgl1-mesa-dri libopengl0 libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 \
+	libswscale6 libswresample4
+
+.PHONY: setup sysdeps test test-all lint format bench demo clean
 
 setup: $(STAMP)
 
+sysdeps:
+	@missing=$$(for p in $(SYSLIBS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -z "$$missing" ]; then echo "system libraries present"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing: $$missing"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing) \
+	    >/dev/null || echo "warning: apt-get could not install $$missing (rendering/decoding fall back)" >&2; \
+	else echo "warning: missing system libraries: $$missing (install them with your package manager)" >&2; fi
+
 $(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory sysdeps
 	@PYBIN=$$($(FIND_PY)) || { echo "error: lerobot 0.6 needs Python >= 3.12; none found on PATH or under pyenv (\$$(pyenv root)/versions/3.12*). Install one, e.g. 'pyenv install 3.12'." >&2; exit 1; }; \
 	echo "using $$PYBIN"; \
 	[ -x $(PY) ] || $$PYBIN -m venv $(VENV)

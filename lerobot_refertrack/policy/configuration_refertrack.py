@@ -49,8 +49,10 @@ PAPER_DEFAULTS: dict[str, object] = {
     "scheduler_decay_steps": 20000,
 }
 
-# The tiny preset: the values of the unset preset fields. The vision encoder choice was measured
-# (see the report / README): the CNN learns faster from scratch on CPU than the tiny SigLIP+DINO pair.
+# The tiny preset: the values of the unset preset fields. Encoder: `refertrack-bench policy --probe-encoders 150`
+# (one seed, 2 shared CPU cores) had the CNN and the tiny SigLIP+DINO pair at the same speed (19-20 samples/s) and
+# close learning curves (both ~93-96% at 50 s); the CNN ended higher and steadier (99.2% vs 87.5% at 150 s), so it is
+# the default; `--policy.vision_backbone=hf` runs the tiny ViT pair through the real loading code instead.
 TINY_OVERRIDES: dict[str, object] = {
     "llm_name_or_path": "",
     "siglip_name_or_path": "",

@@ -107,3 +107,15 @@ def test_reset_restarts_the_episode(policy):
     with pytest.raises(ValueError, match="batch size changed"):
         policy.select_action({k: (v[:1] if torch.is_tensor(v) else v[:1]) for k, v in _obs(ep, 1).items()})
     policy.reset()
+
+
+def test_action_chunk_starts_with_the_selected_action(policy):
+    ep = episode(7, 3, B, K)
+    policy.reset()
+    acts = [policy.select_action(_obs(ep, s)) for s in range(3)]
+    policy.reset()
+    chunks = [policy.predict_action_chunk(_obs(ep, s)) for s in range(3)]
+    assert chunks[0].shape == (B, M, 3)
+    for a, c in zip(acts, chunks):
+        torch.testing.assert_close(c[:, 0], a, rtol=1e-5, atol=1e-6)
+    policy.reset()

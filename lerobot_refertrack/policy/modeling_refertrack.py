@@ -502,4 +502,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
         self.memory.push(coarse_now, box, images)
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        if schema.CATALOG_TRACK_ID_KEY in batch:  # the tracker id of the chosen person, -1 for <NO_EXIST>
+            tid = batch[schema.CATALOG_TRACK_ID_KEY].to(dev).long().view(b, -1)
+            tid = torch.cat([tid, tid.new_full((b, 1), -1)], dim=1)
+            self.last_output["track_id"] = tid[torch.arange(b, device=dev), slot]
         return waypoints, stop

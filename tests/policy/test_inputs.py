@@ -59,6 +59,19 @@ def test_more_than_k_boxes_keeps_the_k_largest(pre):
     assert torch.equal(out[schema.CATALOG_VALID_KEY], torch.ones(1, K))
 
 
+def test_chosen_track_id_is_exposed(pre, policy):
+    policy.reset()
+    obs = _obs(torch.tensor([[0.1, 0.1, 0.2, 0.6], [0.5, 0.1, 0.7, 0.9]]))
+    obs[schema.CATALOG_TRACK_ID_KEY] = torch.tensor([11, 42])
+    batch = pre(obs)
+    policy.select_action(batch)
+    out = policy.last_output
+    assert batch[schema.CATALOG_TRACK_ID_KEY].tolist() == [[42, 11, -1, -1]]  # cut/padded by area: 42 is larger
+    expected = {0: 42, 1: 11, K: -1}[int(out["slot"][0])]
+    assert out["track_id"].tolist() == [expected]
+    policy.reset()
+
+
 def test_fewer_boxes_are_padded_and_batched(pre):
     out = pre(_obs(torch.tensor([[0.1, 0.1, 0.2, 0.6]])))
     assert out[schema.CATALOG_BOXES_KEY].shape == (1, K, 4)

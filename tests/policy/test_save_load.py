@@ -54,6 +54,16 @@ def test_policy_and_processors_round_trip(tmp_path):
         to_output=transition_to_policy_action,
     )
     assert [s.__class__.__name__ for s in pre2.steps] == [s.__class__.__name__ for s in pre.steps]
+    # LeRobot's eval/rollout/fine-tune overrides address the built-in steps by registry name
+    PolicyProcessorPipeline.from_pretrained(
+        tmp_path,
+        "policy_preprocessor.json",
+        overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+            "normalizer_processor": {"stats": None},
+        },
+    )
     after = _rollout(loaded, pre2, post2)
     assert torch.equal(before, after)  # bit-identical actions
     obs = _raw_obs(1)

@@ -134,7 +134,8 @@ class RefertrackConfig(PreTrainedConfig):
         None  # instructions are left-padded to this; longer ones raise ValueError [paper: 64]
     )
     waypoint_scale: tuple[float, float, float] = (2.0, 1.0, 1.6)  # tanh output scale for x (m), y (m), theta (rad)
-    use_refer_cot: bool = True  # emit the Refer-CoT slot token before <act> (ablation switch)
+    use_refer_cot: bool = True  # emit the Refer-CoT slot token before <act> (ablation switch; off: the FIFO gets
+    # observation.target.box when the batch has it (the paper's "oracle boxes" row), else zeros)
     use_tvbi: bool = True  # add P_bbox(referred box) to history indicators (ablation switch)
     fallback_stop: bool = True  # command zero velocity when the answer is <NO_EXIST>
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros

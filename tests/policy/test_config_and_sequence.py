@@ -38,3 +38,31 @@ def test_instruction_left_padding_does_not_change_results():
     assert long.layout.length == short.layout.length + 24
     torch.testing.assert_close(a["waypoints"], b["waypoints"], rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(a["refer_logits"], b["refer_logits"], rtol=1e-4, atol=1e-4)
+
+
+def test_the_tiny_preset_defaults_train_and_stream():
+    """The preset as shipped (128 px, H=8, K=8, M=8, RoI + pointer + aux): one training step and one streaming step."""
+    from lerobot_refertrack import schema
+    from lerobot_refertrack.policy import RefertrackConfig
+
+    cfg = RefertrackConfig(preset="tiny", device="cpu")
+    assert (cfg.image_size, cfg.history_len, cfg.num_slots, cfg.num_waypoints) == (128, 8, 8, 8)
+    assert (cfg.catalog_appearance, cfg.refer_readout, cfg.vision_backbone) == ("roi", "pointer", "cnn")
+    torch.manual_seed(0)
+    policy = RefertrackPolicy(cfg)
+    ep = episode(0, cfg.history_len, 1, cfg.num_slots)
+    ep["images"] = torch.rand(cfg.history_len, 1, 3, 128, 128)
+    batch = window_batch(ep, cfg.history_len - 1, cfg.history_len, ep["slots"], cfg.num_waypoints, INSTRUCTIONS[:1])
+    loss, logs = policy.forward(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and {"loss_waypoint", "loss_refer", "refer_acc"} <= set(logs)
+    policy.eval().reset()
+    act = policy.select_action(
+        {
+            schema.IMAGE_KEY: ep["images"][0],
+            schema.CATALOG_BOXES_KEY: ep["boxes"][0],
+            schema.CATALOG_VALID_KEY: ep["valid"][0],
+            schema.TASK_KEY: INSTRUCTIONS[:1],
+        }
+    )
+    assert act.shape == (1, 3) and policy.last_output["waypoints"].shape == (1, 8, 3)

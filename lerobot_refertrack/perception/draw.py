@@ -1,0 +1,44 @@
+"""Frames with boxes drawn: the catalog's slots, the referred one highlighted, and the instruction.
+
+Pure numpy + OpenCV. Used by the demo and the README pictures; nothing on the hot path.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+SLOT_COLOUR = (200, 200, 200)  # RGB of an unchosen catalog slot
+CHOSEN_COLOUR = (40, 230, 40)  # RGB of the referred slot
+NO_EXIST_COLOUR = (230, 60, 40)  # RGB of the caption when the answer is <NO_EXIST>
+
+
+def draw_catalog(
+    frame: np.ndarray,
+    boxes: np.ndarray,
+    valid: np.ndarray,
+    chosen: int | None = None,
+    caption: str = "",
+    scale: int = 3,
+) -> np.ndarray:
+    """Returns an upscaled copy of ``frame`` (H, W, 3) uint8 with each valid slot's box and index drawn.
+
+    boxes: (K, 4) normalized xyxy; valid: (K,) 0/1; chosen: the referred slot, K for <NO_EXIST>, None for none.
+    """
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+        raise ValueError(f"frame must be (H, W, 3) uint8, got {frame.shape} {frame.dtype}")
+    k = len(boxes)
+    h, w = frame.shape[:2]
+    img = np.ascontiguousarray(cv2.resize(frame, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST))
+    for i in np.flatnonzero(np.asarray(valid) > 0):
+        x1, y1, x2, y2 = (np.asarray(boxes[i]) * [w * scale, h * scale, w * scale, h * scale]).astype(int)
+        colour = CHOSEN_COLOUR if chosen == i else SLOT_COLOUR
+        cv2.rectangle(img, (x1, y1), (x2, y2), colour, 3 if chosen == i else 1)
+        cv2.putText(img, str(i), (x1 + 2, max(y1 - 3, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+    if chosen is not None:
+        answer = "<NO_EXIST>" if chosen >= k else f"<ped_{chosen}>"
+        colour = NO_EXIST_COLOUR if chosen >= k else CHOSEN_COLOUR
+        cv2.putText(img, answer, (4, h * scale - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
+    if caption:
+        cv2.putText(img, caption[:60], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    return img

@@ -1,0 +1,94 @@
+"""The oracle on hand-made states (goal, backup, walls) and on a short simulated episode."""
+
+import numpy as np
+import pytest
+
+from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert, follow_goal
+
+state_mod = pytest.importorskip("lerobot_refertrack.sim.state")
+
+
+def make_state(robot_xy, robot_yaw, target_xy, target_yaw=0.0, walking=False, wall_x=None):
+    occ = np.zeros((60, 60), bool)  # 6 x 6 m at 0.1 m
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    if wall_x is not None:
+        occ[15:45, int(wall_x / 0.1)] = True  # a wall with 1.4 m gaps near both ends
+    grid = state_mod.OccupancyGrid(occupied=occ, resolution=0.1, origin=np.zeros(2))
+    vel = np.array([0.8 * np.cos(target_yaw), 0.8 * np.sin(target_yaw)]) if walking else np.zeros(2)
+    target = state_mod.HumanState(
+        id=0,
+        position=np.asarray(target_xy, float),
+        yaw=target_yaw,
+        velocity=vel,
+        is_target=True,
+        status="walking" if walking else "paused",
+        remaining_route=np.asarray([target_xy], float),
+        attributes={},
+        radius=0.25,
+    )
+    det = state_mod.Detections(
+        np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), (64, 64)
+    )
+    return state_mod.SimState(
+        dt=0.1,
+        step=0,
+        robot=state_mod.RobotState(np.asarray(robot_xy, float), robot_yaw, np.zeros(3), np.zeros(3)),
+        limits=state_mod.RobotLimits(np.array([1.5, 0.5, 1.5]), -0.5, np.array([2.0, 2.0, 4.0])),
+        robot_radius=0.25,
+        humans=(target,),
+        grid=grid,
+        detections=det,
+        split="STT",
+        instruction="follow",
+    )
+
+
+def test_follow_goal_is_behind_a_walking_target_and_on_the_line_otherwise():
+    g = follow_goal(np.array([3.0, 3.0]), 0.0, True, np.array([1.0, 3.0]), 1.2)
+    np.testing.assert_allclose(g, [1.8, 3.0])
+    g = follow_goal(np.array([3.0, 3.0]), 0.0, True, np.array([5.0, 3.0]), 1.2)  # robot ahead of the target
+    np.testing.assert_allclose(g, [4.2, 3.0])
+
+
+def test_backs_up_when_the_target_is_too_close():
+    ex = OracleExpert()
+    for _ in range(5):
+        cmd = ex.act(make_state([2.0, 3.0], 0.0, [2.5, 3.0]))
+    assert ex.last_info["mode"] == "backup" and cmd[0] < 0
+
+
+def test_drives_towards_a_far_target_and_faces_it():
+    ex = OracleExpert()
+    for _ in range(5):
+        cmd = ex.act(make_state([1.0, 3.0], 0.5, [4.5, 3.0]))
+    assert ex.last_info["mode"] == "follow" and cmd[0] > 0.3 and cmd[2] < 0  # forward, turning right to face it
+
+
+def test_goal_moves_around_a_wall_that_hides_the_target():
+    ex = OracleExpert(OracleConfig())
+    s = make_state([1.5, 3.0], 0.0, [3.5, 3.0], wall_x=2.5)
+    ex.act(s)
+    goal = ex.last_info["goal"]
+    assert goal[0] > 2.5  # the point before the target on the path through a gap, not the hidden spot behind the wall
+    path_cells = s.grid.world_to_cell(ex._path)
+    assert not s.grid.occupied[path_cells[:, 0], path_cells[:, 1]].any()
+
+
+def test_follows_a_simulated_episode():
+    pytest.importorskip("lerobot_refertrack.sim.env")
+    import gymnasium as gym
+
+    import lerobot_refertrack.sim  # noqa: F401
+
+    env = gym.make("gym_evt_track/STT", image_size=64, render_mode=None)
+    ex = OracleExpert()
+    env.reset(seed=3)
+    dists = []
+    for _ in range(120):
+        _, _, term, trunc, info = env.step(ex.act(env.unwrapped.sim_state()))
+        dists.append(info["distance"])
+        assert not info["collision"]
+        if term or trunc:
+            break
+    assert min(dists) > 0.5 and np.mean(dists[-30:]) < 2.0
+    env.close()

@@ -117,3 +117,13 @@ def test_tiny_vocabulary_covers_the_simulator_instructions():
     words += [w for values in schema.ATTRIBUTES.values() for w in values]
     unknown = [w for w in words if tok.unk_token_id in tok(w, add_special_tokens=False)["input_ids"]]
     assert not unknown
+    # and the Refer-QA prompts of the data tools' captions
+    import numpy as np
+
+    from lerobot_refertrack.data.captions import caption_from_attributes
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        attrs = np.array([rng.integers(c) for c in schema.ATTRIBUTE_CARDINALITY])
+        prompt = schema.REFER_QA_PROMPT.format(caption=caption_from_attributes(attrs, rng))
+        assert tok.unk_token_id not in tok(prompt, add_special_tokens=False)["input_ids"], prompt

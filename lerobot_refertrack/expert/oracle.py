@@ -72,15 +72,21 @@ def follow_goal(target_xy: np.ndarray, target_yaw: float, walking: bool, robot_x
 
 
 def block_discs(blocked: np.ndarray, grid, centres: list[np.ndarray], radii: list[float]) -> np.ndarray:
-    """A copy of ``blocked`` with every cell within ``radii[i]`` of ``centres[i]`` (world) set."""
+    """A copy of ``blocked`` with every cell whose centre lies within ``radii[i]`` of ``centres[i]`` (world) set."""
     out = blocked.copy()
-    if not centres:
-        return out
     rows, cols = out.shape
-    rr, cc = np.mgrid[0:rows, 0:cols]
-    xy = grid.cell_to_world(np.stack([rr, cc], axis=-1))  # (rows, cols, 2)
+    res, origin = float(grid.resolution), np.asarray(grid.origin, dtype=np.float64)
     for c, r in zip(centres, radii):
-        out |= np.hypot(xy[..., 0] - c[0], xy[..., 1] - c[1]) <= r
+        # only the cells of the disc's bounding window are tested
+        c0 = max(int(np.floor((c[0] - r - origin[0]) / res)), 0)
+        c1 = min(int(np.floor((c[0] + r - origin[0]) / res)) + 1, cols)
+        r0 = max(int(np.floor((c[1] - r - origin[1]) / res)), 0)
+        r1 = min(int(np.floor((c[1] + r - origin[1]) / res)) + 1, rows)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        ys = origin[1] + (np.arange(r0, r1) + 0.5) * res  # (h,) cell-centre y
+        xs = origin[0] + (np.arange(c0, c1) + 0.5) * res  # (w,) cell-centre x
+        out[r0:r1, c0:c1] |= (ys[:, None] - c[1]) ** 2 + (xs[None, :] - c[0]) ** 2 <= r * r
     return out
 
 

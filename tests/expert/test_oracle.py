@@ -92,3 +92,17 @@ def test_follows_a_simulated_episode():
             break
     assert min(dists) > 0.5 and np.mean(dists[-30:]) < 2.0
     env.close()
+
+
+def test_block_discs_matches_a_full_grid_check():
+    from lerobot_refertrack.expert.oracle import block_discs
+
+    grid = state_mod.OccupancyGrid(occupied=np.zeros((30, 40), bool), resolution=0.1, origin=np.array([1.0, -1.0]))
+    centres, radii = [np.array([2.0, 0.5]), np.array([1.05, -0.95]), np.array([9.0, 9.0])], [0.35, 0.2, 0.5]
+    out = block_discs(grid.occupied, grid, centres, radii)
+    rr, cc = np.mgrid[0:30, 0:40]
+    xy = grid.cell_to_world(np.stack([rr, cc], axis=-1))
+    want = np.zeros((30, 40), bool)
+    for c, r in zip(centres, radii):
+        want |= np.hypot(xy[..., 0] - c[0], xy[..., 1] - c[1]) <= r
+    assert np.array_equal(out, want) and want.sum() > 10

@@ -65,6 +65,7 @@ def eval_lerobot_policy(
     phrasing: str = "train",
     videos_dir: Path | None = None,
     max_videos: int = 0,
+    episode_length: int = 300,
 ) -> dict[str, tuple[BenchResult, list[dict]]]:
     """Evaluates a pretrained LeRobot policy on each split's val suite through ``lerobot_eval.eval_policy``."""
     import torch
@@ -80,7 +81,9 @@ def eval_lerobot_policy(
     policy_cfg.device = device
     out = {}
     for split in splits:
-        env_cfg = EvtTrackEnvConfig(task=split, image_size=image_size, detector=detector, phrasing=phrasing)
+        env_cfg = EvtTrackEnvConfig(
+            task=split, image_size=image_size, detector=detector, phrasing=phrasing, episode_length=episode_length
+        )
         vec = env_cfg.create_envs(batch_size)[env_cfg.type][0]
         try:
             policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
@@ -121,6 +124,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--device", default="cpu", help="torch device for the policy")
     ap.add_argument("--detector", default="gt", help="'gt' or 'module:attr' naming a detector callable")
     ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
+    ap.add_argument("--episode-length", type=int, default=300, help="step cap (EVT-Bench: 300; lower for smoke runs)")
     ap.add_argument("--method", default="policy", help="row label of the table")
     ap.add_argument("--output", type=Path, default=None, help="write the per-episode final infos here (JSON)")
     ap.add_argument("--videos-dir", type=Path, default=None, help="write up to --max-videos mp4s per split here")
@@ -141,6 +145,7 @@ def main(argv: list[str] | None = None) -> None:
         phrasing=args.phrasing,
         videos_dir=args.videos_dir,
         max_videos=args.max_videos,
+        episode_length=args.episode_length,
     )
     print(format_table({s: r for s, (r, _) in res.items()}, method=args.method))
     if args.output:

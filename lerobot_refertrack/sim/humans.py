@@ -42,7 +42,7 @@ BUILD_WIDTH: dict[str, float] = {"slim": 0.82, "average": 1.0, "broad": 1.25}  #
 
 # The body parts of one person, in model order. Limb parts hang from a hip or shoulder hinge.
 ROOT_PARTS: tuple[str, ...] = (
-    "torso", "pelvis", "hem", "hood", "skirt", "neck", "head", "hair",
+    "torso", "pelvis", "hem", "hood", "zip", "skirt", "neck", "head", "hair",
     "cap_crown", "cap_brim", "hat_brim", "hat_crown", "backpack", "shoulder_bag", "strap",
 )  # fmt: skip
 LIMBS: tuple[str, ...] = ("hip_l", "hip_r", "shoulder_l", "shoulder_r")
@@ -53,7 +53,8 @@ LIMB_PARTS: dict[str, tuple[str, ...]] = {
     "shoulder_r": ("upper_arm_r", "forearm_r", "hand_r"),
 }
 PART_TYPES: dict[str, str] = {
-    "torso": "ellipsoid", "pelvis": "ellipsoid", "hem": "ellipsoid", "hood": "ellipsoid", "skirt": "cylinder",
+    "torso": "ellipsoid", "pelvis": "ellipsoid", "hem": "ellipsoid", "hood": "ellipsoid", "zip": "box",
+    "skirt": "cylinder",
     "neck": "capsule", "head": "sphere", "hair": "sphere", "cap_crown": "ellipsoid", "cap_brim": "box",
     "hat_brim": "cylinder", "hat_crown": "cylinder", "backpack": "box", "shoulder_bag": "box", "strap": "box",
     "thigh_l": "capsule", "shin_l": "capsule", "foot_l": "box", "thigh_r": "capsule", "shin_r": "capsule",
@@ -123,6 +124,10 @@ def body_geometry(attrs: dict[str, str], skin: tuple, hair: tuple, accessory: tu
     p["pelvis"] = Part((0, 0, hip_z + 0.02 * s), (0.1 * s, 0.16 * w * s, 0.09 * s), bottom)
     p["hem"] = Part((0, 0, hip_z + 0.03 * s), (0.12 * s, 0.185 * w * s, 0.085 * s), top if jacket else hide)
     p["hood"] = Part((-0.08 * s, 0, sh_z + 0.02 * s), (0.07 * s, 0.12 * s, 0.06 * s), top if jacket else hide)
+    zip_rgba = (
+        (0.15, 0.15, 0.17, 1.0) if attrs["top_color"] in ("white", "yellow", "orange") else (0.85, 0.85, 0.85, 1.0)
+    )
+    p["zip"] = Part((depth * 0.97, 0, torso_z), (0.012 * s, 0.014 * s, torso_hh * 0.85), zip_rgba if jacket else hide)
     skirt = attrs["bottom_kind"] == "skirt"
     p["skirt"] = Part((0, 0, hip_z - 0.1 * s), (0.2 * w * s, 0.14 * s, 0.0), bottom if skirt else hide)
     p["neck"] = Part((0, 0, sh_z + 0.05 * s), (0.045 * s, 0.035 * s, 0.0), sk)

@@ -13,6 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_refertrack.sim.episodes import SPLITS, SUITE_VERSION, sample_episode, suite_seed
+from lerobot_refertrack.sim.humans import path_length
 
 
 def suite_entries(split: str, n: int) -> list[dict]:
@@ -25,6 +26,7 @@ def suite_entries(split: str, n: int) -> list[dict]:
                 "index": i,
                 "seed": seed,
                 "num_distractors": len(ep.humans) - 1,
+                "target_route_m": round(path_length(ep.humans[0].route), 3),
                 "named_attributes": list(ep.named_attributes),
                 "instruction": ep.instructions["train"],
                 "instruction_heldout": ep.instructions["heldout"],

@@ -301,16 +301,22 @@ class PathPlanner:
 
 
 def _line_free(a: np.ndarray, b: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> bool:
-    n = max(2, int(np.ceil(np.hypot(*(b - a)) / (0.5 * grid.resolution))) + 1)
-    pts = a[None] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None]
-    rc = grid.world_to_cell(pts)
-    if not grid.in_bounds(rc).all():
+    n = max(2, int(np.ceil(np.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * grid.resolution))) + 1)
+    t = np.linspace(0.0, 1.0, n)
+    col = np.floor((a[0] + t * (b[0] - a[0]) - grid.origin[0]) / grid.resolution).astype(np.int64)
+    row = np.floor((a[1] + t * (b[1] - a[1]) - grid.origin[1]) / grid.resolution).astype(np.int64)
+    rows, cols = free.shape
+    if row.min() < 0 or col.min() < 0 or row.max() >= rows or col.max() >= cols:
         return False
-    return bool(free[rc[:, 0], rc[:, 1]].all())
+    return bool(free[row, col].all())
 
 
 def simplify_path(pts: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> np.ndarray:
     """Drops waypoints while the straight line from the last kept one stays in ``free`` (greedy string pulling)."""
+    if len(pts) > 2:  # keep only the turning points of the cell path first
+        d = np.sign(np.round(np.diff(pts, axis=0), 6))
+        turn = np.flatnonzero((d[1:] != d[:-1]).any(axis=1)) + 1
+        pts = pts[np.concatenate([[0], turn, [len(pts) - 1]])]
     out = [pts[0]]
     i = 0
     while i < len(pts) - 1:

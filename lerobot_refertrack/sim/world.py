@@ -57,11 +57,12 @@ def build_mjcf(max_humans: int, scene_cfg: SceneConfig, image_size: int, camera_
     <headlight ambient="0.45 0.45 0.45" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
     <map znear="0.02" zfar="40"/>
   </visual>
+  <asset><material name="ceiling" rgba="0.92 0.92 0.9 1" emission="0.6"/></asset>
   <worldbody>
     <light name="sun" directional="true" castshadow="false" pos="0 0 6" dir="0.3 0.2 -1" diffuse="0.5 0.5 0.5"/>
     <geom name="floor" type="plane" size="30 30 10" pos="0 0 0" rgba="0.7 0.68 0.62 1"/>
     <geom name="ceiling" type="box" size="30 30 0.05" pos="0 0 {scene_cfg.wall_height_m + 0.05}"
-          rgba="0.93 0.93 0.9 1"/>
+          material="ceiling"/>
     {"".join(g)}
     {"".join(people)}
     <body name="robot" mocap="true" pos="0 0 0">
@@ -163,6 +164,9 @@ class World:
         self.person_ids[slot] = person_id
 
     def hide(self, slot: int) -> None:
+        """Parks slot ``slot`` below the floor with every part transparent (not drawn at all)."""
+        for g_ in self.part_ids[slot].values():
+            self.model.geom_rgba[g_] = 0.0
         self.data.mocap_pos[self.mocap_ids[slot]] = (0.0, 0.0, HIDDEN_Z)
         self.person_ids[slot] = -1
 

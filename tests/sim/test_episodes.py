@@ -6,6 +6,7 @@ import pytest
 from lerobot_refertrack.schema import ATTRIBUTES
 from lerobot_refertrack.sim import episodes as E
 from lerobot_refertrack.sim import instructions as I
+from lerobot_refertrack.sim.humans import path_length
 
 
 @pytest.mark.parametrize("seed", [3, 4])
@@ -65,6 +66,7 @@ def test_suites_are_versioned_disjoint_and_reproducible(split):
     for e in eps[:2]:  # the generator still makes what the suite recorded
         ep = E.sample_episode(split, e["seed"])
         assert ep.instructions["train"] == e["instruction"] and len(ep.humans) - 1 == e["num_distractors"]
+        assert path_length(ep.humans[0].route) == pytest.approx(e["target_route_m"], abs=1e-3)
     with pytest.raises(ValueError, match="unknown suite"):
         E.load_suite(split, "test")
 

@@ -28,7 +28,7 @@ class EvtTrackEnvConfig(EnvConfig):
     fps: int = 10  # control rate (EVT-Bench: 10 Hz)
     image_size: int = 384  # square camera side in pixels (EVT-Bench: 384; the CPU setups use 128)
     num_slots: int = 20  # K, catalog rows (the paper's code: 20)
-    detector: str = "gt"  # "gt" (occlusion-aware ground truth) or "module:attr" naming a detector callable
+    detector: str = "gt"  # "gt" (occlusion-aware ground truth), "sim" (noisy detector + ByteTrack) or "module:attr"
     suite: str | None = "val"  # packaged episode suite (sim/suites/{suite}_{task}.json); None = seed-sampled
     phrasing: str = "train"  # instruction phrasing set: "train" or "heldout"
     episode_length: int = 300  # step cap (EVT-Bench: 300)
@@ -58,8 +58,8 @@ class EvtTrackEnvConfig(EnvConfig):
             raise ValueError(f"--env.num_slots must be >= 1, got {self.num_slots}")
         if self.phrasing not in ("train", "heldout"):
             raise ValueError(f"unknown --env.phrasing={self.phrasing!r}; expected 'train' or 'heldout'")
-        if self.detector != "gt" and ":" not in self.detector:
-            raise ValueError(f"unknown --env.detector={self.detector!r}; expected 'gt' or 'module:attr'")
+        if self.detector not in ("gt", "sim") and ":" not in self.detector:
+            raise ValueError(f"unknown --env.detector={self.detector!r}; expected 'gt', 'sim' or 'module:attr'")
         K, S = self.num_slots, self.image_size
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(3,)),

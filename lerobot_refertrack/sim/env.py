@@ -22,6 +22,7 @@ Reward: 1.0 on a following step, else 0.0 (LeRobot's sum of rewards is then the 
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -70,24 +71,33 @@ def gt_detector(gt_boxes_px: np.ndarray, gt_ids: np.ndarray, visible_px: np.ndar
     return gt_boxes_px, gt_ids
 
 
+DETECTOR_ALIASES = {"sim": "lerobot_refertrack.perception.sim_detector:SimDetector"}  # the noisy detector + ByteTrack
+
+
 def resolve_detector(detector: str | Detector) -> Detector:
-    """``"gt"``, a callable, or ``"module:attr"`` naming a callable (a zero-argument factory is called once)."""
-    if callable(detector):
-        return detector
-    if detector == "gt":
-        return gt_detector
-    if isinstance(detector, str) and ":" in detector:
+    """``"gt"``, ``"sim"``, a callable, or ``"module:attr"``; a class or a factory without required args is called once.
+
+    The result is called as ``detector(gt_boxes_px, gt_ids, visible_px, rng) -> (boxes_px, track_ids)`` every step,
+    and its ``reset()`` (when it has one) at every episode start.
+    """
+    if isinstance(detector, str):
+        if detector == "gt":
+            return gt_detector
+        detector = DETECTOR_ALIASES.get(detector, detector)
+        if ":" not in detector:
+            raise ValueError(f"unknown detector {detector!r}; expected 'gt', 'sim', a callable, or 'module:attr'")
         mod, attr = detector.split(":", 1)
         obj = getattr(importlib.import_module(mod), attr)
-        try:
-            import inspect
-
-            if not inspect.signature(obj).parameters:
+        if isinstance(obj, type):
+            obj = obj()
+        else:
+            params = inspect.signature(obj).parameters.values()
+            if not any(p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params):
                 obj = obj()
-        except (TypeError, ValueError):
-            pass
-        return obj
-    raise ValueError(f"unknown detector {detector!r}; expected 'gt', a callable, or 'module:attr'")
+        detector = obj
+    if not callable(detector):
+        raise ValueError(f"detector must be callable, got {type(detector).__name__}")
+    return detector
 
 
 class EvtTrackEnv(gym.Env):

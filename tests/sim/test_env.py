@@ -208,3 +208,21 @@ def test_truncates_at_the_step_cap():
         assert trunc and not term and steps == 12 and info["end_reason"] == "max_steps"
     finally:
         env.close()
+
+
+def test_named_detectors_resolve():
+    from lerobot_refertrack.sim.env import gt_detector, resolve_detector
+
+    assert resolve_detector("gt") is gt_detector
+    det = resolve_detector("sim")  # the data room's noisy detector + ByteTrack, built once
+    assert callable(det) and hasattr(det, "reset")
+    with pytest.raises(ValueError, match="unknown detector"):
+        resolve_detector("yolo")
+    env = EvtTrackEnv(task="DT", image_size=96, detector="sim")
+    try:
+        obs, _ = env.reset(seed=3)
+        for _ in range(3):
+            obs, *_ = env.step(np.zeros(3, np.float32))
+        assert obs["catalog.boxes"].shape == (20, 4) and np.isfinite(obs["catalog.boxes"]).all()
+    finally:
+        env.close()

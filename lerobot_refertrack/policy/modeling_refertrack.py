@@ -380,12 +380,18 @@ class RefertrackPolicy(PreTrainedPolicy):
         fmap = fmap.view(b, t, *fmap.shape[1:])  # (B, T, C, g, g)
         hist_coarse = self.vision.coarse_tokens(fmap[:, :-1].flatten(0, 1)).view(b, t - 1, -1, self.d_model)
 
-        # history target boxes from the labels; padded frames (before the episode start) are "not seen"
+        is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
+        if schema.SAMPLE_IS_QA_KEY in batch:
+            is_qa = self._last(batch[schema.SAMPLE_IS_QA_KEY], 1).view(b) > 0.5
+
+        # history target boxes from the labels; padded frames (before the episode start) are "not seen", and so is
+        # the whole history of a Refer-QA row (its "episode" is questions about one still image, not a track)
         if schema.TARGET_BOX_KEY in batch:
             hist_boxes = self._window(batch, schema.TARGET_BOX_KEY, 1).float()[:, :-1]  # (B, H-1, 4)
             pad = batch.get(f"{schema.TARGET_BOX_KEY}_is_pad", batch.get(f"{schema.IMAGE_KEY}_is_pad"))
             if pad is not None:
                 hist_boxes = hist_boxes.masked_fill(pad[:, :-1].bool().unsqueeze(-1), 0.0)
+            hist_boxes = hist_boxes.masked_fill(is_qa[:, None, None], 0.0)
             if self.training and cfg.wrong_target_rate > 0:
                 hist_boxes = self._inject_wrong_targets(hist_boxes, cat_all[:, :-1], valid_all[:, :-1])
         else:
@@ -401,9 +407,6 @@ class RefertrackPolicy(PreTrainedPolicy):
             hist_coarse,
             hist_boxes,
         )
-        is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
-        if schema.SAMPLE_IS_QA_KEY in batch:
-            is_qa = self._last(batch[schema.SAMPLE_IS_QA_KEY], 1).view(b) > 0.5
         result = {"is_qa": is_qa, "roi": roi}
         if not cfg.use_refer_cot:
             hidden, _ = self._llm(embeds, mask, positions_from_mask(mask))

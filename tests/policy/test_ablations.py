@@ -122,3 +122,15 @@ def test_pointer_readout_scores_slot_hidden_states():
     valid = torch.cat([batch[schema.CATALOG_VALID_KEY][:, -1] > 0, torch.ones(B, 1, dtype=torch.bool)], 1)
     torch.testing.assert_close(flipped[valid], -base[valid])
     assert (flipped[~valid] < -1e8).all()  # padding slots stay impossible
+
+
+def test_refer_qa_rows_ignore_history_boxes():
+    """A Refer-QA "episode" is questions about one still image: its history boxes are other answers, not a track."""
+    policy = _policy()
+    a, b = _batch(), _batch(shift_boxes=True)
+    assert not torch.equal(_run(policy, a)["waypoints"], _run(policy, b)["waypoints"])  # nav rows use them
+    for batch in (a, b):
+        batch[schema.SAMPLE_IS_QA_KEY] = torch.ones(B, H, 1)
+    out_a, out_b = _run(policy, a), _run(policy, b)
+    assert torch.equal(out_a["waypoints"], out_b["waypoints"])
+    assert torch.equal(out_a["refer_logits"], out_b["refer_logits"])

@@ -219,8 +219,9 @@ class EvtTrackEnv(gym.Env):
         clipped = np.clip(a, self.action_low, self.action_high)
         self.clipped += int((clipped != a).sum())
         self._move_robot(clipped)
-        for h in self.humans:
-            h.step(self.cfg.dt, self.robot_xy)
+        blocked = [h.blocked_ahead(self.humans) for h in self.humans]  # decided on one snapshot for everyone
+        for h, b in zip(self.humans, blocked):
+            h.step(self.cfg.dt, self.robot_xy, blocked=b)
         self.t += 1
         obs = self._observe()
         m = self.cfg.metrics

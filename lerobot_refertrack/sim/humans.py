@@ -74,6 +74,9 @@ class HumanConfig:
     pause_steps: tuple[int, int] = (10, 30)  # steps per pause, inclusive range
     stop_near_robot_m: float = 2.0  # a person stops walking while the robot is within this distance
     turn_rate_rps: float = 4.0  # the heading follows the path at most this fast (rad/s)
+    yield_distance_m: float = 0.8  # a person waits for someone closer than this ahead of it ...
+    yield_half_angle_deg: float = 60.0  # ... within this half-angle of its heading
+    max_yield_steps: int = 20  # ... but walks on (through) after waiting this long, so nobody is stuck
 
 
 @dataclass(frozen=True)
@@ -206,6 +209,7 @@ class Human:
     finished_steps: int | None = None  # steps since the route end, None before
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     yaw: float = 0.0
+    yield_steps: int = 0  # consecutive steps spent waiting for another person
 
     def __post_init__(self) -> None:
         self.route = np.asarray(self.route, dtype=np.float64)
@@ -233,16 +237,36 @@ class Human:
         i = int(np.searchsorted(self.cum, self.s, side="right"))
         return np.vstack([self.position[None], self.route[i:]])
 
-    def step(self, dt: float, robot_xy: np.ndarray) -> None:
-        """Advances one step: finished > paused (route pause or robot near) > walking."""
+    def blocked_ahead(self, others: list[Human]) -> bool:
+        """Someone stands close ahead, or walks there and has a lower id (so two walkers never wait for each other)."""
+        here = self.position
+        heading = np.array([np.cos(self.yaw), np.sin(self.yaw)])
+        cos_lim = np.cos(np.deg2rad(self.cfg.yield_half_angle_deg))
+        for o in others:
+            if o is self:
+                continue
+            v = o.position - here
+            d = float(np.hypot(*v))
+            if 1e-6 < d < self.cfg.yield_distance_m and float(v @ heading) / d > cos_lim:
+                if o.status != "walking" or o.id < self.id:
+                    return True
+        return False
+
+    def step(self, dt: float, robot_xy: np.ndarray, blocked: bool = False) -> None:
+        """Advances one step: finished > paused (route pause, robot near, yielding) > walking.
+
+        ``blocked`` (from ``blocked_ahead``) makes the person wait, for at most ``max_yield_steps`` in a row.
+        """
         before = self.position
+        self.yield_steps = self.yield_steps + 1 if blocked else 0
+        yield_now = blocked and self.yield_steps <= self.cfg.max_yield_steps
         if self.s >= self.length - 1e-9:
             self.status = "finished"
             self.finished_steps = 0 if self.finished_steps is None else self.finished_steps + 1
         elif self.pause_left > 0:
             self.pause_left -= 1
             self.status = "paused"
-        elif np.hypot(*(before - robot_xy)) < self.cfg.stop_near_robot_m:
+        elif np.hypot(*(before - robot_xy)) < self.cfg.stop_near_robot_m or yield_now:
             self.status = "paused"
         else:
             self.status = "walking"

@@ -33,7 +33,7 @@ class OracleConfig:
     backup_distance: float = 0.9  # m: closer to the target than this, the robot backs up
     backup_gain: float = 1.5  # m/s per m: backing speed per metre inside backup_distance
     goal_tolerance: float = 0.15  # m: within this of the goal, translation stops (only turning)
-    inflation_margin: float = 0.05  # m added to the robot radius when inflating the occupancy grid
+    inflation_margin: float = 0.15  # m added to the robot radius when inflating (slack for the sim's half-cell test)
     human_clearance: float = 0.15  # m added to a distractor's radius + robot radius to block it in the plan
     target_clearance: float = 0.75  # m around the target's centre blocked in the plan (collision is 0.5 m)
     path_spacing: float = 0.1  # m between densified path points
@@ -127,9 +127,17 @@ class OracleExpert:
             radii.append(c.target_clearance)
         return block_discs(self._static(state), state.grid, centres, radii)
 
+    @staticmethod
+    def _leave_margin(blocked: np.ndarray, start: tuple[int, int]) -> tuple[int, int]:
+        """The planning start: the robot's cell, or the nearest free cell when it stands in an inflated margin."""
+        if not blocked[start]:
+            return start
+        near = geo.nearest_free_cell(blocked, start)
+        return start if near is None else near
+
     def choose_goal(self, state, walking: bool) -> np.ndarray:
-        """The follow point: ``follow_goal`` when it is free and sees the target; otherwise the point
-        ``follow_distance`` before the target along the shortest path to it (around the corner that hid it)."""
+        """The follow point: ``follow_goal`` when it is free and sees the target; otherwise, on the shortest path to the
+        target, the last point at least ``follow_distance`` from it that sees it (around the corner that hid it)."""
         c, grid = self.config, state.grid
         p = np.asarray(state.robot.position, dtype=np.float64)
         tgt = np.asarray(state.target.position, dtype=np.float64)
@@ -143,13 +151,19 @@ class OracleExpert:
         start = grid.world_to_cell(p)
         start = (min(max(int(start[0]), 0), rows - 1), min(max(int(start[1]), 0), cols - 1))
         end = geo.nearest_free_cell(blocked, tuple(int(v) for v in grid.world_to_cell(tgt)))
-        blocked[start] = False
+        start = self._leave_margin(blocked, start)
         cells = None if end is None else geo.astar(blocked, start, end, c.max_expansions)
         if cells is None or len(cells) < 2:
             return goal
         path = grid.cell_to_world(cells)
         path[-1] = tgt
         dense = geo.densify(path, c.path_spacing)
+        # walking back from the target: the first path point at least follow_distance away (straight line) that sees
+        # the target; the point follow_distance of path before it when none does
+        far = np.hypot(dense[:, 0] - tgt[0], dense[:, 1] - tgt[1]) >= c.follow_distance
+        for i in np.flatnonzero(far)[::-1]:
+            if geo.line_of_sight(grid.occupied, grid.origin, grid.resolution, dense[i], tgt):
+                return dense[i]
         return dense[geo.point_at_distance_from_end(dense, c.follow_distance)]
 
     def plan(self, state, goal_xy: np.ndarray) -> np.ndarray:
@@ -160,7 +174,7 @@ class OracleExpert:
         start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
         rows, cols = blocked.shape
         start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
-        blocked[start] = False  # the robot may stand in an inflated margin; it must still be able to leave it
+        start = self._leave_margin(blocked, start)
         goal_cell = tuple(int(v) for v in grid.world_to_cell(goal_xy))
         goal = geo.nearest_free_cell(blocked, goal_cell)
         cells = None if goal is None else geo.astar(blocked, start, goal, c.max_expansions)
@@ -211,6 +225,10 @@ class OracleExpert:
             mode = "backup"
             away = geo.world_to_body(-to_target / max(dist, 1e-6), float(robot.yaw))
             v = away * c.backup_gain * (c.backup_distance - dist) + np.minimum(tgt_vel_body, 0.0)
+            if remaining > c.goal_tolerance:  # the follow point lies elsewhere (e.g. where the target is in view)
+                v = v + geo.world_to_body(to_chase / max(float(np.hypot(*to_chase)), 1e-6), float(robot.yaw)) * (
+                    c.kp_lin * remaining
+                )
             self._prev_lin_err = None
         elif remaining <= c.goal_tolerance:
             mode = "hold"

@@ -1,9 +1,10 @@
 """``refertrack-bench sim``: evt_track env steps per second at 128 and 384, one env and a vector env of 2.
 
 Measures the real ``step`` (robot and humans, the RGB and segmentation renders, ground-truth boxes, catalog, metrics),
-with episode resets included as they come. The render share is the time inside ``World.render`` (both renders and the
-box extraction from the segmentation) over the whole step, measured in the single env. The single env runs pinned to
-one CPU core (``--cores 1``, the default), Mesa's llvmpipe threads included; the vector envs run unpinned.
+with episode resets included as they come (and, for the single env, also without them). The render share is the time
+inside ``World.render`` (both renders and the box extraction from the segmentation) over the step time without resets.
+The single env runs pinned to one CPU core (``--cores 1``, the default), Mesa's llvmpipe threads included; the vector
+envs run unpinned.
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ def _single(size: int, cfg: SimBenchConfig) -> dict:
     env.close()
     return {
         "steps_per_s": cfg.steps / total,
-        "render_share": spent[0] / total,
+        "steps_per_s_no_reset": cfg.steps / (total - sum(resets)),
+        "render_share": spent[0] / (total - sum(resets)),
         "reset_ms": 1000 * float(np.mean(resets)) if resets else float("nan"),
     }
 
@@ -98,18 +100,19 @@ def main(argv: list[str] | None = None) -> None:
         one = _single(size, cfg)
         os.sched_setaffinity(0, all_cores)
         pin = f"{cfg.cores} core" if cfg.cores > 0 else "unpinned"
-        rows.append((f"1 env ({pin})", size, one["steps_per_s"], f"{100 * one['render_share']:.0f}%", one["reset_ms"]))
+        share = f"{100 * one['render_share']:.0f}%"
+        rows.append((f"1 env ({pin})", size, one["steps_per_s"], one["steps_per_s_no_reset"], share, one["reset_ms"]))
         for use_async in (False, True):
             v = _vector(size, cfg, use_async)
             name = f"vector of 2, {'async (2 processes)' if use_async else 'sync (1 process)'}"
-            rows.append((name, size, v["steps_per_s"], "", float("nan")))
+            rows.append((name, size, v["steps_per_s"], float("nan"), "", float("nan")))
     print(f"\nevt_track {cfg.split}, {cfg.steps} steps per row, {os.cpu_count()} CPUs visible, MUJOCO_GL="
           f"{os.environ.get('MUJOCO_GL')}")  # fmt: skip
-    print("| setup | image | env steps/s | render share | reset ms |")
-    print("|---|---|---|---|---|")
-    for name, size, sps, share, reset in rows:
-        reset_s = "" if np.isnan(reset) else f"{reset:.0f}"
-        print(f"| {name} | {size} | {sps:.1f} | {share} | {reset_s} |")
+    print("| setup | image | env steps/s | steps/s without resets | render share (of steps) | reset ms |")
+    print("|---|---|---|---|---|---|")
+    fmt = lambda x, f: "" if np.isnan(x) else f.format(x)  # noqa: E731
+    for name, size, sps, sps_nr, share, reset in rows:
+        print(f"| {name} | {size} | {sps:.1f} | {fmt(sps_nr, '{:.1f}')} | {share} | {fmt(reset, '{:.0f}')} |")
 
 
 if __name__ == "__main__":

@@ -69,3 +69,20 @@ def test_unknown_split_is_refused():
         EvtTrackEnvConfig(task="DT", image_size=32)
     with pytest.raises(SystemExit, match="unknown splits"):
         evaluate.main(["--policy-path", "x", "--splits", "STT,QQ"])
+
+
+def test_vector_env_final_info_carries_the_episode_metrics():
+    cfg = EvtTrackEnvConfig(task="DT", image_size=96, episode_length=3)
+    vec = cfg.create_envs(2)["evt_track"][0]
+    try:
+        vec.reset(seed=[0, 1], options={evaluate.NEW_ROLLOUT_OPTION: True})
+        for _ in range(3):
+            _, _, term, trunc, info = vec.step(np.zeros((2, 3), np.float32))
+        assert (term | trunc).all()
+        final = info["final_info"]  # as lerobot's rollout reads it with AutoresetMode.SAME_STEP
+        assert final["is_success"].shape == (2,) and final["_is_success"].all()
+        for key in ("sr", "tr", "cr"):
+            assert final[key].shape == (2,) and ((final[key] >= 0) & (final[key] <= 1)).all()
+        assert list(final["end_reason"]) == ["max_steps", "max_steps"]
+    finally:
+        vec.close()

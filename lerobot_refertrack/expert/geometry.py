@@ -209,3 +209,14 @@ def point_at_distance_from_end(path: np.ndarray, distance: float) -> int:
     to_end = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # (N,) arc length from each vertex to the end
     hit = np.flatnonzero(to_end >= distance)
     return int(hit[-1]) if hit.size else 0
+
+
+def segment_point_distance(a_xy, b_xy, points: np.ndarray) -> np.ndarray:
+    """Distance of each ``(P, 2)`` point to the segment from ``a_xy`` to ``b_xy``: ``(P,)``."""
+    a, b = np.asarray(a_xy, dtype=np.float64), np.asarray(b_xy, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    ab = b - a
+    denom = float(ab @ ab)
+    t = np.zeros(len(p)) if denom < 1e-12 else np.clip((p - a) @ ab / denom, 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    return np.hypot(*(p - closest).T)

@@ -35,6 +35,7 @@ class OracleConfig:
     goal_tolerance: float = 0.15  # m: within this of the goal, translation stops (only turning)
     inflation_margin: float = 0.15  # m added to the robot radius when inflating (slack for the sim's half-cell test)
     human_clearance: float = 0.15  # m added to a distractor's radius + robot radius to block it in the plan
+    view_clearance: float = 0.1  # m added to a person's radius when testing whether it hides the target
     target_clearance: float = 0.75  # m around the target's centre blocked in the plan (collision is 0.5 m)
     path_spacing: float = 0.1  # m between densified path points
     lookahead: float = 0.7  # m along the path to the chased point
@@ -135,6 +136,18 @@ class OracleExpert:
         near = geo.nearest_free_cell(blocked, start)
         return start if near is None else near
 
+    def _sees(self, state, xy: np.ndarray) -> bool:
+        """Whether the target is in view from ``xy``: no wall cell and no other person on the line of sight."""
+        grid, tgt = state.grid, np.asarray(state.target.position, dtype=np.float64)
+        if not geo.line_of_sight(grid.occupied, grid.origin, grid.resolution, xy, tgt):
+            return False
+        others = [h for h in state.humans if not h.is_target]
+        if not others:
+            return True
+        centres = np.array([h.position for h in others], dtype=np.float64)  # (P, 2)
+        radii = np.array([h.radius for h in others]) + self.config.view_clearance  # (P,)
+        return not bool((geo.segment_point_distance(xy, tgt, centres) < radii).any())
+
     def choose_goal(self, state, walking: bool) -> np.ndarray:
         """The follow point: ``follow_goal`` when it is free and sees the target; otherwise, on the shortest path to the
         target, the last point at least ``follow_distance`` from it that sees it (around the corner that hid it)."""
@@ -145,7 +158,7 @@ class OracleExpert:
         blocked = self._blocked(state, with_target=False)
         cell = grid.world_to_cell(goal)
         free = bool(grid.in_bounds(cell)) and not blocked[cell[0], cell[1]]
-        if free and geo.line_of_sight(grid.occupied, grid.origin, grid.resolution, goal, tgt):
+        if free and self._sees(state, goal):
             return goal
         rows, cols = blocked.shape
         start = grid.world_to_cell(p)
@@ -162,7 +175,7 @@ class OracleExpert:
         # the target; the point follow_distance of path before it when none does
         far = np.hypot(dense[:, 0] - tgt[0], dense[:, 1] - tgt[1]) >= c.follow_distance
         for i in np.flatnonzero(far)[::-1]:
-            if geo.line_of_sight(grid.occupied, grid.origin, grid.resolution, dense[i], tgt):
+            if self._sees(state, dense[i]):
                 return dense[i]
         return dense[geo.point_at_distance_from_end(dense, c.follow_distance)]
 

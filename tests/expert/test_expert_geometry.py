@@ -81,3 +81,17 @@ def test_pd_and_smoothing():
 def test_frames_and_angles():
     np.testing.assert_allclose(geo.world_to_body(np.array([0.0, 1.0]), math.pi / 2), [1.0, 0.0], atol=1e-12)
     assert geo.wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+def test_segment_point_distance_and_line_of_sight():
+    d = geo.segment_point_distance(
+        np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([[1.0, 0.5], [3.0, 0.0], [-1.0, 1.0]])
+    )
+    np.testing.assert_allclose(d, [0.5, 1.0, math.sqrt(2)])
+    occ = np.zeros((10, 10), bool)
+    occ[:, 5] = True
+    assert not geo.line_of_sight(occ, np.zeros(2), 0.1, [0.1, 0.5], [0.9, 0.5])
+    assert geo.line_of_sight(occ, np.zeros(2), 0.1, [0.1, 0.5], [0.4, 0.2])
+    assert not geo.line_of_sight(occ, np.zeros(2), 0.1, [0.1, 0.5], [1.5, 0.5])  # leaves the grid
+    path = geo.densify(np.array([[0.0, 0.0], [2.0, 0.0]]), 0.5)
+    assert geo.point_at_distance_from_end(path, 1.2) == 1

@@ -8,6 +8,7 @@ that collected data and simulated evaluation see detector-like catalogs instead 
 Interface (what the simulator calls)::
 
     det = SimDetector(SimDetectorConfig(image_width=W, image_height=H))
+    det.set_image_size(W, H)                      # when built without the frame size (e.g. by an env factory)
     det.reset()                                   # at every episode start
     boxes_px, track_ids = det(gt_boxes_px, gt_ids, visible_px, rng)   # (M, 4) float64, (M,) int64
     det.last_sources                              # (M,) int64: the gt id behind each row, -1 for a false positive
@@ -147,6 +148,13 @@ class SimDetector:
             minimum_consecutive_frames=c.minimum_consecutive_frames,
             minimum_iou_threshold=c.minimum_iou_threshold,
             high_conf_det_threshold=c.high_conf_det_threshold,
+        )
+
+    def set_image_size(self, width: int, height: int) -> None:
+        """Adopts the frame size of the env that calls it (the call itself does not carry it): the pixel thresholds
+        scale with it and false positives are placed inside it."""
+        self.config = SimDetectorConfig(
+            **{**self.config.__dict__, "image_width": int(width), "image_height": int(height)}
         )
 
     def reset(self) -> None:

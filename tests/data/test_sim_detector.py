@@ -129,3 +129,16 @@ def test_bad_input_names_the_field(boxes, ids, vis, match):
 def test_config_validation():
     with pytest.raises(ValueError, match="full_visible_px"):
         SimDetectorConfig(min_visible_px=100, full_visible_px=50)
+
+
+def test_set_image_size_rescales_thresholds_and_false_positives():
+    det = SimDetector(SimDetectorConfig(false_positive_rate=3.0))
+    det.set_image_size(128, 128)
+    assert det.config.image_width == 128 and det.config.false_positive_rate == 3.0
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        b, _ = det(np.zeros((0, 4)), np.zeros(0), np.zeros(0), rng)
+        assert (b <= 128).all()
+    box = np.array([[10.0, 10.0, 20.0, 40.0]])  # 10 x 30 px at 128: a person ~90 px tall at 384
+    assert detect_probability(box, np.array([250.0]), det.config)[0] > 0.5
+    assert detect_probability(box, np.array([250.0]), SimDetectorConfig())[0] < 0.2

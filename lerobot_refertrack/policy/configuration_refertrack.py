@@ -34,6 +34,7 @@ PAPER_DEFAULTS: dict[str, object] = {
     "dino_name_or_path": "facebook/dinov2-small",
     "vision_backbone": "hf",
     "freeze_vision_encoders": True,
+    "history_encoder_grad": True,
     "model_dtype": "bfloat16",
     "image_size": 384,
     "history_len": 31,
@@ -59,6 +60,7 @@ TINY_OVERRIDES: dict[str, object] = {
     "dino_name_or_path": "",
     "vision_backbone": "cnn",
     "freeze_vision_encoders": False,
+    "history_encoder_grad": False,
     "model_dtype": "float32",
     "image_size": 128,
     "history_len": 8,
@@ -96,6 +98,9 @@ class RefertrackConfig(PreTrainedConfig):
         None  # "hf" = SigLIP + DINO grids concatenated; "cnn" = small CNN (tiny, ours) [paper: "hf"]
     )
     freeze_vision_encoders: bool | None = None  # the paper freezes both encoders in both stages [paper: True]
+    history_encoder_grad: bool | None = (
+        None  # backprop into the encoder through the H-1 history frames too (ours; moot when frozen) [paper: True]
+    )
     model_dtype: str | None = None  # dtype of the LLM and the encoders; new modules stay float32 [paper: "bfloat16"]
     attn_implementation: str = "sdpa"  # transformers attention kernel for the LLM
 

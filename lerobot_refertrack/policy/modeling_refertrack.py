@@ -376,9 +376,12 @@ class RefertrackPolicy(PreTrainedPolicy):
         check_catalog(cat_all, valid_all, cfg.num_slots, schema.CATALOG_BOXES_KEY)
         ids, ids_mask = self._instruction(batch, b)
 
-        fmap = self.vision.encode(images.flatten(0, 1))  # (B*T, C, g, g)
-        fmap = fmap.view(b, t, *fmap.shape[1:])  # (B, T, C, g, g)
-        hist_coarse = self.vision.coarse_tokens(fmap[:, :-1].flatten(0, 1)).view(b, t - 1, -1, self.d_model)
+        cur_fmap = self.vision.encode(images[:, -1])  # (B, C, g, g)
+        # History frames: with history_encoder_grad off (tiny), the encoder learns from the current frame only, which
+        # cuts most of its backward cost; the projector still learns from every frame. The forward is the same.
+        with torch.set_grad_enabled(torch.is_grad_enabled() and cfg.history_encoder_grad):
+            hist_fmap = self.vision.encode(images[:, :-1].flatten(0, 1))  # (B*(T-1), C, g, g)
+        hist_coarse = self.vision.coarse_tokens(hist_fmap).view(b, t - 1, -1, self.d_model)  # (B, T-1, c, D)
 
         is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
         if schema.SAMPLE_IS_QA_KEY in batch:
@@ -402,7 +405,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             ids_mask,
             cat_all[:, -1],
             valid_all[:, -1],
-            fmap[:, -1],
+            cur_fmap,
             tuple(images.shape[-2:]),
             hist_coarse,
             hist_boxes,

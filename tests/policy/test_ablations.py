@@ -134,3 +134,19 @@ def test_refer_qa_rows_ignore_history_boxes():
     out_a, out_b = _run(policy, a), _run(policy, b)
     assert torch.equal(out_a["waypoints"], out_b["waypoints"])
     assert torch.equal(out_a["refer_logits"], out_b["refer_logits"])
+
+
+def test_history_encoder_grad_changes_only_the_backward():
+    """Off (tiny): history frames go through the encoder without a graph; the forward is the same either way."""
+    batch = _batch()
+    outs, grads = {}, {}
+    for flag in (True, False):
+        policy = _policy(history_encoder_grad=flag).train()
+        calls = []
+        encode = policy.vision.encode
+        policy.vision.encode = lambda x, _enc=encode, _calls=calls: _calls.append(_enc(x)) or _calls[-1]
+        torch.manual_seed(1)
+        loss, _ = policy.forward(batch)
+        outs[flag], grads[flag] = loss.detach(), [c.requires_grad for c in calls]
+    assert torch.allclose(outs[True], outs[False])
+    assert grads[True] == [True, True] and grads[False] == [True, False]

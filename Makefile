@@ -71,5 +71,25 @@ bench: $(STAMP)
 	$(VENV)/bin/refertrack-bench sim
 	$(VENV)/bin/refertrack-bench data
 
+# The whole path on a laptop CPU in about 10 minutes: collect expert episodes and Refer-QA samples, mix them, train
+# the tiny policy a little with lerobot-train, evaluate it with lerobot-eval, and draw one episode with boxes.
+# The policy is barely trained: this shows the pipeline, not the method's numbers.
+DEMO        ?= outputs/demo
+DEMO_STEPS  ?= 40
+demo: $(STAMP)
+	rm -rf $(DEMO)
+	$(VENV)/bin/refertrack-collect --output $(DEMO)/nav --num_episodes 4 --mix 1:2:1 --image_size 128 --num_slots 8 \
+		--workers 2 --max_episode_steps 120
+	$(VENV)/bin/refertrack-referqa --output $(DEMO)/qa --num_images 40 --image_size 128 --num_slots 8
+	$(VENV)/bin/refertrack-mix --nav $(DEMO)/nav --qa $(DEMO)/qa --output $(DEMO)/mix --qa_per_nav 0.25
+	$(VENV)/bin/lerobot-train --config_path=configs/train_tiny.json --dataset.root=$(DEMO)/mix \
+		--steps=$(DEMO_STEPS) --batch_size=4 --save_freq=$(DEMO_STEPS) --log_freq=10 --output_dir=$(DEMO)/train
+	$(VENV)/bin/lerobot-eval --policy.path=$(DEMO)/train/checkpoints/last/pretrained_model --env.type=evt_track \
+		--env.task=DT --env.image_size=128 --env.num_slots=8 --env.episode_length=100 --eval.n_episodes=2 \
+		--eval.batch_size=2 --seed=0 --output_dir=$(DEMO)/eval
+	$(VENV)/bin/refertrack-demo --policy-path $(DEMO)/train/checkpoints/last/pretrained_model --task DT \
+		--max-steps 100 --out $(DEMO)
+	@echo "demo: videos in $(DEMO)/eval/videos, frames with boxes in $(DEMO)/episode_DT_0.{mp4,png}"
+
 clean:
 	rm -rf $(VENV) .cache .pytest_cache build *.egg-info

@@ -11,6 +11,7 @@ import numpy as np
 SLOT_COLOUR = (200, 200, 200)  # RGB of an unchosen catalog slot
 CHOSEN_COLOUR = (40, 230, 40)  # RGB of the referred slot
 NO_EXIST_COLOUR = (230, 60, 40)  # RGB of the caption when the answer is <NO_EXIST>
+CAPTION_CHAR_PX = 8  # width of one caption character at font scale 0.4: the caption is cut to fit the frame
 
 
 def draw_catalog(
@@ -40,5 +41,6 @@ def draw_catalog(
         colour = NO_EXIST_COLOUR if chosen >= k else CHOSEN_COLOUR
         cv2.putText(img, answer, (4, h * scale - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
     if caption:
-        cv2.putText(img, caption[:60], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        fits = max(1, (w * scale - 8) // CAPTION_CHAR_PX)
+        cv2.putText(img, caption[:fits], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     return img

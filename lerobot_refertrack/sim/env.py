@@ -135,6 +135,8 @@ class EvtTrackEnv(gym.Env):
             render_mode,
         )
         self.detector = resolve_detector(detector)
+        if hasattr(self.detector, "set_image_size"):  # a detector model whose thresholds scale with the frame
+            self.detector.set_image_size(int(image_size), int(image_size))
         self.suite = load_suite(self.split, suite) if suite else None
         self._max_episode_steps = self.cfg.metrics.max_steps
         H = W = self.image_size

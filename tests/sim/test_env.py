@@ -226,3 +226,11 @@ def test_named_detectors_resolve():
         assert obs["catalog.boxes"].shape == (20, 4) and np.isfinite(obs["catalog.boxes"]).all()
     finally:
         env.close()
+
+
+def test_detector_model_adopts_the_env_resolution(make_env):
+    env = make_env("DT", image_size=96, detector="sim").unwrapped
+    assert (env.detector.config.image_width, env.detector.config.image_height) == (96, 96)
+    obs, _ = env.reset(seed=0)
+    boxes = obs["catalog.boxes"][obs["catalog.valid"] > 0]
+    assert ((boxes >= 0) & (boxes <= 1)).all()

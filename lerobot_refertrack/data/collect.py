@@ -27,7 +27,13 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, prepare_output_root, publish, staging_path
+from lerobot_refertrack.data.dataset_io import (
+    merge_lerobot_datasets,
+    prepare_output_root,
+    publish,
+    quiet_writer_logs,
+    staging_path,
+)
 from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner
 from lerobot_refertrack.expert.oracle import OracleConfig
 from lerobot_refertrack.perception.sim_detector import SimDetectorConfig
@@ -130,6 +136,7 @@ def chunk_marker(parts: Path, k: int) -> Path:
     return parts / f"chunk_{k:05d}.json"
 
 
+@quiet_writer_logs()
 def collect(config: CollectConfig) -> dict:
     """Runs (or resumes) the collection and merges it into ``config.output``. Returns the summary dict."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

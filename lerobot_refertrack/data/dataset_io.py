@@ -10,9 +10,30 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 INFO_FILE = Path("meta") / "info.json"
+SVT_LOG_LEVEL = "2"  # SVT-AV1 (LeRobot's video encoder): warnings and errors only, not its per-episode banner
+
+
+@contextmanager
+def quiet_writer_logs() -> Iterator[None]:
+    """While writing, our own tqdm bar is the progress shown: no per-episode ``datasets`` bars, no encoder banner.
+
+    ``SVT_LOG`` is only set when the user has not set it.
+    """
+    import datasets
+
+    os.environ.setdefault("SVT_LOG", SVT_LOG_LEVEL)
+    was_enabled = datasets.is_progress_bar_enabled()
+    datasets.disable_progress_bars()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            datasets.enable_progress_bars()
 
 
 def read_features(root: Path) -> dict[str, dict]:

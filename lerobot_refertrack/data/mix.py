@@ -22,7 +22,13 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, read_features, schema_mismatch, staging_path
+from lerobot_refertrack.data.dataset_io import (
+    merge_lerobot_datasets,
+    quiet_writer_logs,
+    read_features,
+    schema_mismatch,
+    staging_path,
+)
 
 
 @dataclass
@@ -69,6 +75,7 @@ def draw_episodes(lengths: np.ndarray, frames_needed: int, rng: np.random.Genera
     return picks
 
 
+@quiet_writer_logs()
 def copy_episodes(src_root: Path, episodes: list[int], dst_root: Path, repo_id: str) -> None:
     """Re-writes ``episodes`` of the dataset at ``src_root`` (in that order, repeats allowed) into a new dataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.data.dataset_io import prepare_output_root, publish
+from lerobot_refertrack.data.dataset_io import prepare_output_root, publish, quiet_writer_logs
 from lerobot_refertrack.data.sources import PersonCrop, PersonSource
 
 
@@ -206,6 +206,7 @@ def qa_frames(composite: Composite, config: ReferQAConfig) -> list[dict]:
     return frames
 
 
+@quiet_writer_logs()
 def write_referqa(
     source: PersonSource, root: str | Path, num_images: int, config: ReferQAConfig, overwrite: bool = False
 ) -> Path:

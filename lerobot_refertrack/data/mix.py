@@ -3,8 +3,9 @@
 LeRobot 0.6.1's ``make_dataset`` refuses several datasets (``MultiLeRobotDataset`` "isn't supported for now"), and
 its trainer samples frames uniformly. So the co-training mix is a dataset: every navigation episode, plus Refer-QA
 episodes drawn (seeded; with replacement only when there are too few) until the QA frames are ``qa_per_nav`` times
-the navigation frames (1.0 = the paper's 1:1). The QA draw is re-written into a staging dataset, then both are merged
-with LeRobot's ``aggregate_datasets`` into ``--output`` (published only when complete)::
+the navigation frames (1.0 = the paper's 1:1). Whole passes over the QA dataset are merged as it is; only a partial
+pass is re-written into a staging dataset. All of it is merged with LeRobot's ``aggregate_datasets`` into
+``--output`` (published only when complete)::
 
     refertrack-mix --nav outputs/datasets/evt_nav --qa outputs/datasets/referqa --output outputs/datasets/mix
     lerobot-train --policy.type=refertrack --dataset.repo_id=local/mix --dataset.root=outputs/datasets/mix ...
@@ -122,12 +123,19 @@ def mix(config: MixConfig) -> dict:
     lengths = np.asarray(qa_meta.episodes["length"])
     needed = int(round(config.qa_per_nav * nav_meta.total_frames))
     picks = draw_episodes(lengths, needed, np.random.default_rng(config.seed))
+    # The draw is whole passes over the QA episodes, then part of one: whole passes are merged as the QA dataset
+    # itself (files copied, nothing re-encoded); only the partial pass is re-written.
+    full_passes = len(picks) // len(lengths)
+    rest = picks[full_passes * len(lengths) :]
+    sources = [nav] + [qa] * full_passes
     qa_draw = staging_path(out.parent / f"{out.name}_qa_draw")
     if qa_draw.exists():
         shutil.rmtree(qa_draw)
     try:
-        copy_episodes(qa, picks, qa_draw, f"{config.repo_id}_qa_draw")
-        merge_lerobot_datasets([nav, qa_draw], out, config.repo_id, features)
+        if rest:
+            copy_episodes(qa, rest, qa_draw, f"{config.repo_id}_qa_draw")
+            sources.append(qa_draw)
+        merge_lerobot_datasets(sources, out, config.repo_id, features)
     finally:
         shutil.rmtree(qa_draw, ignore_errors=True)
     qa_frames = int(lengths[picks].sum())

@@ -102,3 +102,20 @@ def test_tiny_policy_trains_on_the_mix_and_both_losses_move(roots):
     assert last["loss_waypoint"] < 0.8 * first["loss_waypoint"], (first, last)
     assert last["loss_text"] < 0.8 * first["loss_text"], (first, last)
     assert last["loss_refer"] < first["loss_refer"], (first, last)
+
+
+def test_mix_with_whole_qa_passes_merges_the_qa_dataset_as_is(roots):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    nav, qa, out, _ = roots
+    nav_frames, qa_ds = len(LeRobotDataset("local/nav", root=nav)), LeRobotDataset("local/qa", root=qa)
+    out2 = out.parent / "mix_repeated"
+    summary = mix(MixConfig(nav=str(nav), qa=str(qa), output=str(out2), qa_per_nav=2.5 * len(qa_ds) / nav_frames))
+    assert summary["qa_repeated"] and summary["qa_frames"] >= 2 * len(qa_ds)
+    ds = LeRobotDataset("local/mix2", root=out2)
+    is_qa = np.asarray(ds.hf_dataset.with_format("numpy")[schema.SAMPLE_IS_QA_KEY]).reshape(-1)
+    assert int((is_qa == 1).sum()) == summary["qa_frames"] and len(ds) == nav_frames + summary["qa_frames"]
+    # sources in order: nav, QA, QA, the partial pass; the second copy's first frame is the QA dataset's first
+    copy2 = ds[nav_frames + len(qa_ds)]
+    assert copy2["task"] == qa_ds[0]["task"]
+    assert torch.allclose(copy2[schema.IMAGE_KEY], qa_ds[0][schema.IMAGE_KEY], atol=1e-6)

@@ -65,7 +65,7 @@ TINY_OVERRIDES: dict[str, object] = {
     "image_size": 128,
     "history_len": 8,
     "num_slots": 8,
-    "max_instruction_tokens": 32,
+    "max_instruction_tokens": 40,  # the longest simulated Refer-QA question is 33 (tests/test_configs.py)
     "catalog_appearance": "roi",
     "refer_readout": "pointer",
     "aux_attribute_loss_weight": 1.0,

@@ -122,7 +122,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--n-episodes", type=int, default=100, help="episodes per split (the val suites hold 100)")
     ap.add_argument("--batch-size", type=int, default=1, help="sub-envs of the vector env")
     ap.add_argument("--device", default="cpu", help="torch device for the policy")
-    ap.add_argument("--detector", default="gt", help="'gt' or 'module:attr' naming a detector callable")
+    ap.add_argument(
+        "--detector", default="gt", help="'gt', 'sim' (the noisy detector + ByteTrack of the data) or 'module:attr'"
+    )
     ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
     ap.add_argument("--episode-length", type=int, default=300, help="step cap (EVT-Bench: 300; lower for smoke runs)")
     ap.add_argument("--method", default="policy", help="row label of the table")

@@ -112,6 +112,28 @@ def test_train_writes_a_loadable_checkpoint(trained, dataset_root):
     assert any(not torch.equal(earlier[k], saved[k]) for k in saved)
 
 
+def test_refer_bench_reads_the_checkpoint_and_the_dataset(trained, dataset_root):
+    import numpy as np
+
+    from lerobot_refertrack.bench.refer import ReferBenchConfig, format_rows, refer_table
+
+    model_dir = trained / "checkpoints" / "last" / "pretrained_model"
+    rows = refer_table(ReferBenchConfig(str(model_dir), str(dataset_root), samples=24, batch_size=8, seed=3))
+    by = {(r["group"], r["history"]): r for r in rows}
+    cols = LeRobotDataset(REPO_ID, root=dataset_root).hf_dataset.with_format("numpy")
+    idx = np.random.default_rng(3).choice(len(cols), size=24, replace=False)  # the bench's own draw
+    n_valid = np.asarray(cols[schema.CATALOG_VALID_KEY])[idx].sum(-1)
+    is_qa = np.asarray(cols[schema.SAMPLE_IS_QA_KEY]).reshape(-1)[idx] > 0.5
+    for history in ("history", "no history"):
+        nav, qa = by[("nav", history)], by[("qa", history)]
+        assert (nav["n"], qa["n"]) == (int((~is_qa).sum()), int(is_qa.sum()))
+        assert nav["chance"] == pytest.approx(float((1.0 / (n_valid[~is_qa] + 1)).mean()))
+        assert all(0.0 <= r[c] <= 1.0 for r in rows for c in ("acc", "chance", "pred_no_exist"))
+    assert format_rows(rows).count("\n") == len(rows) + 1
+    with pytest.raises(ValueError, match="samples must be >= 1"):
+        ReferBenchConfig(str(model_dir), str(dataset_root), samples=0)
+
+
 def test_from_pretrained_actions_are_bit_identical(trained, dataset_root, tmp_path):
     model_dir = trained / "checkpoints" / "last" / "pretrained_model"
     actions, slots = _rollout_actions(model_dir, dataset_root)

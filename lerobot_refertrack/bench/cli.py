@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data} [args...]``: dispatches to ``lerobot_refertrack.bench.<name>.main(argv)``."""
+"""``refertrack-bench {policy,sim,data,refer} [args...]``: runs ``lerobot_refertrack.bench.<name>.main(argv)``."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ BENCHES = {
     "policy": "per-step latency of streaming inference, with KV reuse off and history recompute on",
     "sim": "evt_track env steps per second, at 128 and 384, one env and a vector env of 2",
     "data": "collection samples/s with 1 and 2 workers, and training-loader samples/s",
+    "refer": "a checkpoint's refer accuracy on a dataset, with and without the TVBI history, by catalog case",
 }
 
 

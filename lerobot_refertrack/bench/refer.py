@@ -72,7 +72,11 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     if not policy.config.use_refer_cot:
         raise ValueError(f"{cfg.policy_path} was trained with use_refer_cot=False: it makes no refer decision")
     policy.to(cfg.device).eval()
-    pre, _ = make_pre_post_processors(policy.config, pretrained_path=cfg.policy_path)
+    pre, _ = make_pre_post_processors(
+        policy.config,
+        pretrained_path=cfg.policy_path,
+        preprocessor_overrides={"device_processor": {"device": cfg.device}},
+    )
     meta = LeRobotDatasetMetadata("local/refer_bench", root=cfg.dataset_root)
     ds = LeRobotDataset(
         "local/refer_bench",

@@ -71,8 +71,9 @@ bench: $(STAMP)
 	$(VENV)/bin/refertrack-bench sim
 	$(VENV)/bin/refertrack-bench data
 
-# The whole path on a laptop CPU in about 10 minutes: collect expert episodes and Refer-QA samples, mix them, train
-# the tiny policy a little with lerobot-train, evaluate it with lerobot-eval, and draw one episode with boxes.
+# The whole path on a CPU in a few minutes (1.5 min on the idle 2-core dev machine): collect expert episodes and
+# Refer-QA samples, mix them, train the tiny policy a little with lerobot-train, evaluate it with lerobot-eval, and
+# draw one episode with boxes.
 # The policy is barely trained: this shows the pipeline, not the method's numbers.
 DEMO        ?= outputs/demo
 DEMO_STEPS  ?= 40

@@ -101,12 +101,6 @@ def astar(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], ma
     return None
 
 
-def path_length(path: np.ndarray) -> float:
-    """Length of an ``(N, 2)`` polyline."""
-    p = np.asarray(path, dtype=np.float64)
-    return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
-
-
 def densify(path: np.ndarray, spacing: float) -> np.ndarray:
     """Resamples an ``(N, 2)`` polyline at equal arc-length ``spacing`` (both ends kept): ``(M, 2)``."""
     if spacing <= 0:
@@ -182,23 +176,6 @@ def smooth_command(
     target = np.clip(np.asarray(desired, dtype=np.float64), low, high)
     step = np.asarray(max_accel, dtype=np.float64) * dt
     return np.asarray(prev, dtype=np.float64) + np.clip(target - prev, -step, step)
-
-
-def line_of_sight(occupied: np.ndarray, origin: np.ndarray, resolution: float, a_xy, b_xy) -> bool:
-    """Whether the segment from world ``a_xy`` to ``b_xy`` crosses no occupied cell (sampled every half cell).
-
-    ``occupied`` is the raw ``(rows, cols)`` grid; ``origin`` the world (x, y) of cell (0, 0)'s corner. Leaving the
-    grid counts as blocked.
-    """
-    a, b = np.asarray(a_xy, dtype=np.float64), np.asarray(b_xy, dtype=np.float64)
-    n = max(2, int(math.ceil(float(np.hypot(*(b - a))) / (0.5 * resolution))) + 1)
-    pts = a + (b - a) * np.linspace(0.0, 1.0, n)[:, None]  # (n, 2)
-    col = np.floor((pts[:, 0] - origin[0]) / resolution).astype(np.int64)
-    row = np.floor((pts[:, 1] - origin[1]) / resolution).astype(np.int64)
-    rows, cols = occupied.shape
-    if (row < 0).any() or (col < 0).any() or (row >= rows).any() or (col >= cols).any():
-        return False
-    return not bool(occupied[row, col].any())
 
 
 def point_at_distance_from_end(path: np.ndarray, distance: float) -> int:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lerobot_refertrack.expert import geometry as geo
+from lerobot_refertrack.sim.scene import line_of_sight, path_length
 
 
 @dataclass
@@ -139,7 +140,7 @@ class OracleExpert:
     def _sees(self, state, xy: np.ndarray) -> bool:
         """Whether the target is in view from ``xy``: no wall cell and no other person on the line of sight."""
         grid, tgt = state.grid, np.asarray(state.target.position, dtype=np.float64)
-        if not geo.line_of_sight(grid.occupied, grid.origin, grid.resolution, xy, tgt):
+        if not line_of_sight(xy, tgt, grid):
             return False
         others = [h for h in state.humans if not h.is_target]
         if not others:
@@ -216,7 +217,7 @@ class OracleExpert:
         self._steps_since_plan += 1
         path = self._path
         i0 = geo.closest_index(path, p)
-        remaining = geo.path_length(path[i0:]) + float(np.hypot(*(path[i0] - p)))
+        remaining = path_length(path[i0:]) + float(np.hypot(*(path[i0] - p)))
         i_look = geo.lookahead_index(path, i0, c.lookahead)
         i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
         chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]

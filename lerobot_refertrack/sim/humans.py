@@ -176,10 +176,6 @@ def body_geometry(attrs: dict[str, str], skin: tuple, hair: tuple, accessory: tu
     return BodyGeometry(parts=p, limb_pos=limb_pos, height=H)
 
 
-def path_length(route: np.ndarray) -> float:
-    return float(np.hypot(*np.diff(route, axis=0).T).sum()) if len(route) > 1 else 0.0
-
-
 def point_at(route: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
     """The point at arc length ``s`` on the polyline ``route`` (N, 2) with cumulative lengths ``cum`` (N,)."""
     s = float(np.clip(s, 0.0, cum[-1]))

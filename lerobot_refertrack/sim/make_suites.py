@@ -13,7 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_refertrack.sim.episodes import SPLITS, SUITE_VERSION, sample_episode, suite_seed
-from lerobot_refertrack.sim.humans import path_length
+from lerobot_refertrack.sim.scene import path_length
 
 
 def suite_entries(split: str, n: int) -> list[dict]:

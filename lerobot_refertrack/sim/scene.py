@@ -300,15 +300,21 @@ class PathPlanner:
         return simplify_path(pts, self.free, self.grid)
 
 
-def _line_free(a: np.ndarray, b: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> bool:
+def _segment_cells(a: np.ndarray, b: np.ndarray, grid: OccupancyGrid) -> tuple[np.ndarray, np.ndarray] | None:
+    """(rows, cols) of the cells the segment a -> b crosses, sampled every half cell; None when it leaves the grid."""
     n = max(2, int(np.ceil(np.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * grid.resolution))) + 1)
     t = np.linspace(0.0, 1.0, n)
     col = np.floor((a[0] + t * (b[0] - a[0]) - grid.origin[0]) / grid.resolution).astype(np.int64)
     row = np.floor((a[1] + t * (b[1] - a[1]) - grid.origin[1]) / grid.resolution).astype(np.int64)
-    rows, cols = free.shape
+    rows, cols = grid.shape
     if row.min() < 0 or col.min() < 0 or row.max() >= rows or col.max() >= cols:
-        return False
-    return bool(free[row, col].all())
+        return None
+    return row, col
+
+
+def _line_free(a: np.ndarray, b: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> bool:
+    cells = _segment_cells(a, b, grid)
+    return cells is not None and bool(free[cells].all())
 
 
 def simplify_path(pts: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> np.ndarray:
@@ -328,6 +334,13 @@ def simplify_path(pts: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> np.
     return np.array(out)
 
 
+def path_length(path: np.ndarray) -> float:
+    """Length of an ``(N, 2)`` polyline (a route or a planned path), in metres."""
+    p = np.asarray(path, dtype=np.float64)
+    return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+
+
 def line_of_sight(a: np.ndarray, b: np.ndarray, grid: OccupancyGrid) -> bool:
     """Whether the straight segment a -> b crosses no occupied cell (walls and furniture block sight)."""
-    return _line_free(np.asarray(a, float), np.asarray(b, float), ~grid.occupied, grid)
+    cells = _segment_cells(np.asarray(a, float), np.asarray(b, float), grid)
+    return cells is not None and not bool(grid.occupied[cells].any())

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from lerobot_refertrack.expert import geometry as geo
+from lerobot_refertrack.sim.scene import line_of_sight
+from lerobot_refertrack.sim.state import OccupancyGrid
 
 
 def test_inflate_grows_obstacles_by_the_radius():
@@ -90,8 +92,9 @@ def test_segment_point_distance_and_line_of_sight():
     np.testing.assert_allclose(d, [0.5, 1.0, math.sqrt(2)])
     occ = np.zeros((10, 10), bool)
     occ[:, 5] = True
-    assert not geo.line_of_sight(occ, np.zeros(2), 0.1, [0.1, 0.5], [0.9, 0.5])
-    assert geo.line_of_sight(occ, np.zeros(2), 0.1, [0.1, 0.5], [0.4, 0.2])
-    assert not geo.line_of_sight(occ, np.zeros(2), 0.1, [0.1, 0.5], [1.5, 0.5])  # leaves the grid
+    grid = OccupancyGrid(occupied=occ, resolution=0.1, origin=np.zeros(2))  # the oracle's line of sight is the sim's
+    assert not line_of_sight(np.array([0.1, 0.5]), np.array([0.9, 0.5]), grid)
+    assert line_of_sight(np.array([0.1, 0.5]), np.array([0.4, 0.2]), grid)
+    assert not line_of_sight(np.array([0.1, 0.5]), np.array([1.5, 0.5]), grid)  # leaves the grid
     path = geo.densify(np.array([[0.0, 0.0], [2.0, 0.0]]), 0.5)
     assert geo.point_at_distance_from_end(path, 1.2) == 1

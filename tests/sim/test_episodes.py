@@ -6,7 +6,7 @@ import pytest
 from lerobot_refertrack.schema import ATTRIBUTES
 from lerobot_refertrack.sim import episodes as E
 from lerobot_refertrack.sim import instructions as I
-from lerobot_refertrack.sim.humans import path_length
+from lerobot_refertrack.sim.scene import path_length
 
 
 @pytest.mark.parametrize("seed", [3, 4])

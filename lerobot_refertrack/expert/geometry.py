@@ -1,6 +1,7 @@
 """Pure geometry for the oracle expert: grid inflation, A*, path densification, lookahead, turn points, PD, smoothing.
 
-Every function is stateless and numpy-only, so each can be tested alone. Grid cells are ``(row, col)`` integer pairs;
+Every function is stateless and numpy-only (angles wrap with the simulator's ``wrap_angle``), so each can be tested
+alone. Grid cells are ``(row, col)`` integer pairs;
 world points are ``(x, y)`` metres; paths are ``(N, 2)`` arrays.
 """
 
@@ -11,6 +12,8 @@ import math
 
 import numpy as np
 from scipy import ndimage
+
+from lerobot_refertrack.sim.scene import wrap_angle
 
 SQRT2 = math.sqrt(2.0)
 NEIGHBOURS = (
@@ -145,13 +148,6 @@ def turn_index(path: np.ndarray, start_index: int, end_index: int, max_turn: flo
     bend = np.abs(wrap_angle(heading - heading[0]))
     hit = np.flatnonzero(bend > max_turn)
     return start_index + int(hit[0]) if hit.size else end_index
-
-
-def wrap_angle(a):
-    """Angles wrapped to (-pi, pi]."""
-    return (
-        (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if np.ndim(a) else float((a + math.pi) % (2 * math.pi) - math.pi)
-    )
 
 
 def world_to_body(vec_xy: np.ndarray, yaw: float) -> np.ndarray:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lerobot_refertrack.expert import geometry as geo
-from lerobot_refertrack.sim.scene import line_of_sight, path_length
+from lerobot_refertrack.sim.scene import line_of_sight, path_length, wrap_angle
 
 
 @dataclass
@@ -230,7 +230,7 @@ class OracleExpert:
         # turns towards the chased point while travelling, and towards the target once it is there.
         travelling = remaining > c.goal_tolerance and dist >= c.backup_distance
         desired_yaw = chase_heading if (travelling and not holonomic) else face_target
-        ang_err = geo.wrap_angle(desired_yaw - float(robot.yaw))
+        ang_err = wrap_angle(desired_yaw - float(robot.yaw))
         wz = float(geo.pd_command(np.array([ang_err]), self._maybe(self._prev_ang_err), c.kp_ang, c.kd_ang, dt)[0])
         self._prev_ang_err = ang_err
 

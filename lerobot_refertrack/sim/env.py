@@ -39,7 +39,7 @@ from lerobot_refertrack.sim.episodes import (
     sample_episode,
 )
 from lerobot_refertrack.sim.humans import Human, HumanConfig, body_geometry
-from lerobot_refertrack.sim.scene import SceneConfig
+from lerobot_refertrack.sim.scene import SceneConfig, wrap_angle
 from lerobot_refertrack.sim.state import Detections, HumanState, RobotLimits, RobotState, SimState
 from lerobot_refertrack.sim.topdown import draw_topdown
 from lerobot_refertrack.sim.world import World
@@ -320,7 +320,7 @@ class EvtTrackEnv(gym.Env):
             cb, sb = np.cos(yaw_mid), np.sin(yaw_mid)
             vel[0], vel[1] = cb * world_v[0] + sb * world_v[1], -sb * world_v[0] + cb * world_v[1]
         self.robot_xy = new
-        self.robot_yaw = float((self.robot_yaw + vel[2] * dt + np.pi) % (2 * np.pi) - np.pi)
+        self.robot_yaw = float(wrap_angle(self.robot_yaw + vel[2] * dt))
         self.robot_vel = vel
 
     def _free(self, xy: np.ndarray) -> bool:

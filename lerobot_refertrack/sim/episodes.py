@@ -21,7 +21,7 @@ import numpy as np
 from lerobot_refertrack.schema import ATTRIBUTES
 from lerobot_refertrack.sim.humans import HAIR_COLORS, SKIN_TONES, HumanConfig, sample_attributes
 from lerobot_refertrack.sim.instructions import choose_named, make_instruction
-from lerobot_refertrack.sim.scene import PathPlanner, Scene, SceneConfig, generate_scene, line_of_sight
+from lerobot_refertrack.sim.scene import PathPlanner, Scene, SceneConfig, generate_scene, line_of_sight, wrap_angle
 
 SPLITS: tuple[str, ...] = ("STT", "DT", "AT")
 TRAIN_SEED_LIMIT = 10_000_000  # training seeds are in [0, this)
@@ -193,7 +193,7 @@ def sample_episode(
                     continue
                 if split == "AT":
                     v = p0 - robot_xy
-                    off = abs((np.arctan2(v[1], v[0]) - robot_yaw + np.pi) % (2 * np.pi) - np.pi)
+                    off = abs(wrap_angle(np.arctan2(v[1], v[0]) - robot_yaw))
                     if off < np.deg2rad(cfg.hidden_half_angle_deg) and line_of_sight(robot_xy, p0, scene.grid):
                         continue
                 placed = r

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lerobot_refertrack.schema import ATTRIBUTES
+from lerobot_refertrack.sim.scene import wrap_angle
 
 COLORS_RGB: dict[str, tuple[float, float, float]] = {
     "black": (0.08, 0.08, 0.08),
@@ -279,9 +280,9 @@ class Human:
         after = self.position
         self.velocity = (after - before) / dt
         target_yaw = self._path_heading()
-        err = (target_yaw - self.yaw + np.pi) % (2 * np.pi) - np.pi
+        err = wrap_angle(target_yaw - self.yaw)
         max_turn = self.cfg.turn_rate_rps * dt
-        self.yaw = float((self.yaw + np.clip(err, -max_turn, max_turn) + np.pi) % (2 * np.pi) - np.pi)
+        self.yaw = float(wrap_angle(self.yaw + np.clip(err, -max_turn, max_turn)))
         if self.status != "walking":  # the limbs settle back to standing
             rest = np.round(self.phase / np.pi) * np.pi
             gap = rest - self.phase

@@ -17,7 +17,7 @@ import numpy as np
 
 from lerobot_refertrack.sim.env import EvtTrackEnv
 from lerobot_refertrack.sim.humans import HAIR_COLORS, SKIN_TONES, body_geometry
-from lerobot_refertrack.sim.scene import Scene, rasterize
+from lerobot_refertrack.sim.scene import Scene, rasterize, wrap_angle
 from lerobot_refertrack.sim.world import World
 
 LINEUP: tuple[dict[str, str], ...] = (
@@ -37,7 +37,7 @@ LINEUP: tuple[dict[str, str], ...] = (
 def _follower(env: EvtTrackEnv) -> np.ndarray:
     s = env.sim_state()
     v = s.target.position - s.robot.position
-    bearing = (np.arctan2(v[1], v[0]) - s.robot.yaw + np.pi) % (2 * np.pi) - np.pi
+    bearing = wrap_angle(np.arctan2(v[1], v[0]) - s.robot.yaw)
     vx = float(np.clip(2.0 * (np.hypot(*v) - 1.8), -0.5, 1.5)) * max(0.0, float(np.cos(bearing)))
     return np.array([vx, 0.0, float(np.clip(2.5 * bearing, -1.5, 1.5))], np.float32)
 

@@ -334,6 +334,11 @@ def simplify_path(pts: np.ndarray, free: np.ndarray, grid: OccupancyGrid) -> np.
     return np.array(out)
 
 
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Angles (radians) wrapped to [-pi, pi): a float for a scalar, an array for an array."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if np.ndim(a) else float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
 def path_length(path: np.ndarray) -> float:
     """Length of an ``(N, 2)`` polyline (a route or a planned path), in metres."""
     p = np.asarray(path, dtype=np.float64)

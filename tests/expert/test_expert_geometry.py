@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lerobot_refertrack.expert import geometry as geo
-from lerobot_refertrack.sim.scene import line_of_sight
+from lerobot_refertrack.sim.scene import line_of_sight, wrap_angle
 from lerobot_refertrack.sim.state import OccupancyGrid
 
 
@@ -82,7 +82,7 @@ def test_pd_and_smoothing():
 
 def test_frames_and_angles():
     np.testing.assert_allclose(geo.world_to_body(np.array([0.0, 1.0]), math.pi / 2), [1.0, 0.0], atol=1e-12)
-    assert geo.wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
 
 
 def test_segment_point_distance_and_line_of_sight():

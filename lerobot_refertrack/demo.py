@@ -8,7 +8,6 @@ Runs the policy exactly as ``lerobot-eval`` does (LeRobot's observation conversi
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import av
@@ -21,6 +20,7 @@ from lerobot.policies.factory import make_pre_post_processors
 from tqdm import tqdm
 
 import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
+from lerobot_refertrack.cli import ArgumentParser
 from lerobot_refertrack.perception.draw import draw_catalog
 from lerobot_refertrack.policy.modeling_refertrack import RefertrackPolicy
 from lerobot_refertrack.sim import GYM_NAMESPACE
@@ -82,15 +82,19 @@ def write_outputs(frames: list[np.ndarray], out: Path, name: str, fps: int = 10,
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="refertrack-demo", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="refertrack-demo", description=__doc__.splitlines()[0])
     parser.add_argument("--policy-path", required=True, help="a saved refertrack policy directory (or hub id)")
-    parser.add_argument("--task", default="DT", help="split: STT, DT or AT")
+    parser.add_argument("--task", default="DT", choices=("STT", "DT", "AT"), help="split")
     parser.add_argument("--seed", type=int, default=0, help="episode seed of the val suite")
     parser.add_argument("--image-size", type=int, default=128, help="camera side in pixels")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--max-steps", type=int, default=None, help="cut the episode after this many steps")
     parser.add_argument("--out", default="outputs/demo", help="output folder")
     args = parser.parse_args(argv)
+    for name, low in (("seed", 0), ("image_size", 64), ("max_steps", 1)):
+        value = getattr(args, name)
+        if value is not None and value < low:
+            parser.error(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
     frames, final = run_episode(args.policy_path, args.task, args.seed, args.image_size, args.device, args.max_steps)
     video, picture = write_outputs(frames, Path(args.out), f"episode_{args.task}_{args.seed}")
     keys = ("sr", "tr", "cr", "end_reason", "steps")

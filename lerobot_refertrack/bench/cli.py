@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
+
+from lerobot_refertrack.cli import ArgumentParser
 
 BENCHES = {
     "policy": "per-step latency of streaming inference, with KV reuse off and history recompute on",
@@ -15,10 +18,15 @@ BENCHES = {
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in BENCHES:
-        lines = "\n".join(f"  {k:<8}{v}" for k, v in BENCHES.items())
-        raise SystemExit(f"usage: refertrack-bench {{{','.join(BENCHES)}}} [options]\n{lines}")
-    module = importlib.import_module(f"lerobot_refertrack.bench.{argv[0]}")
+    lines = "\n".join(f"  {k:<8}{v}" for k, v in BENCHES.items())
+    p = ArgumentParser(
+        prog="refertrack-bench",
+        description=f"benchmarks; 'refertrack-bench NAME --help' for the options of one:\n{lines}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("bench", choices=sorted(BENCHES), help="which benchmark")
+    a = p.parse_args(argv[:1])
+    module = importlib.import_module(f"lerobot_refertrack.bench.{a.bench}")
     module.main(argv[1:])
 
 

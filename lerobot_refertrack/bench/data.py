@@ -8,7 +8,6 @@ through a torch ``DataLoader`` (video decoding included), with 0 and 2 loader wo
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import platform
@@ -18,6 +17,8 @@ import time
 from pathlib import Path
 
 import torch
+
+from lerobot_refertrack.cli import ArgumentParser
 
 
 @dataclasses.dataclass
@@ -99,13 +100,18 @@ def bench_loader(cfg: DataBenchConfig, root: Path) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> None:
     d = DataBenchConfig()
-    p = argparse.ArgumentParser(prog="refertrack-bench data", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="refertrack-bench data", description=__doc__.split("\n")[0])
     p.add_argument("--episodes", type=int, default=d.episodes)
     p.add_argument("--max_steps", type=int, default=d.max_steps)
     p.add_argument("--image_size", type=int, default=d.image_size)
     p.add_argument("--batches", type=int, default=d.batches)
     p.add_argument("--keep", default=None, help="keep the collected datasets in this folder")
     a = p.parse_args(argv)
+    if min(a.episodes, a.max_steps, a.batches) < 1 or a.image_size < 64:
+        p.error(
+            "expected --episodes, --max_steps, --batches >= 1 and --image_size >= 64, got "
+            f"{a.episodes}, {a.max_steps}, {a.batches}, {a.image_size}"
+        )
     cfg = DataBenchConfig(
         episodes=a.episodes, max_steps=a.max_steps, image_size=a.image_size, batches=a.batches, keep=a.keep
     )

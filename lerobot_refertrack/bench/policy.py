@@ -10,7 +10,6 @@ mode's ratio to ``stream``. Vision ms per step must stay flat in H for ``stream`
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import platform
 import time
@@ -19,6 +18,7 @@ import torch
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.cli import ArgumentParser
 
 
 @dataclasses.dataclass
@@ -281,7 +281,7 @@ def probe_encoders(pc: ProbeConfig, threads: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="refertrack-bench policy", description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="refertrack-bench policy", description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default=BenchConfig.preset, choices=["tiny", "paper"])
     ap.add_argument("--steps", type=int, default=BenchConfig.steps)
     ap.add_argument("--batch", type=int, default=BenchConfig.batch)
@@ -290,12 +290,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--device", default=BenchConfig.device)
     ap.add_argument("--probe-encoders", type=float, default=0.0, metavar="SECONDS", help="instead: CNN vs tiny ViTs")
     a = ap.parse_args(argv)
+    try:
+        histories = tuple(int(x) for x in a.histories.split(","))
+    except ValueError:
+        ap.error(f"--histories must be comma-separated integers, got {a.histories!r}")
+    if a.steps < 1 or a.batch < 1 or a.threads < 1 or min(histories) < 1 or a.probe_encoders < 0:
+        ap.error(
+            "expected --steps, --batch, --threads, --histories >= 1 and --probe-encoders >= 0, got "
+            f"{a.steps}, {a.batch}, {a.threads}, {histories}, {a.probe_encoders}"
+        )
     if a.probe_encoders > 0:
         print(probe_encoders(ProbeConfig(seconds=a.probe_encoders), a.threads))
         return
-    if a.steps < 1:
-        raise SystemExit(f"--steps must be >= 1, got {a.steps}")
-    histories = tuple(int(x) for x in a.histories.split(","))
     bc = BenchConfig(
         preset=a.preset, steps=a.steps, batch=a.batch, histories=histories, threads=a.threads, device=a.device
     )

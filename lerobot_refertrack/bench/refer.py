@@ -15,7 +15,6 @@ is the most central box has learned where the expert keeps the target, not who i
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 
 import numpy as np
@@ -23,6 +22,7 @@ import torch
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.cli import ArgumentParser, checked
 
 
 @dataclasses.dataclass
@@ -138,7 +138,7 @@ def format_rows(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     d = {f.name: f.default for f in dataclasses.fields(ReferBenchConfig)}
-    p = argparse.ArgumentParser(prog="refertrack-bench refer", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="refertrack-bench refer", description=__doc__.split("\n")[0])
     p.add_argument("--policy-path", required=True)
     p.add_argument("--dataset-root", required=True)
     p.add_argument("--samples", type=int, default=d["samples"])
@@ -147,7 +147,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--video-backend", default=d["video_backend"])
     p.add_argument("--device", default=d["device"])
     a = p.parse_args(argv)
-    cfg = ReferBenchConfig(a.policy_path, a.dataset_root, a.samples, a.batch_size, a.seed, a.video_backend, a.device)
+    cfg = checked(
+        p,
+        lambda: ReferBenchConfig(
+            a.policy_path, a.dataset_root, a.samples, a.batch_size, a.seed, a.video_backend, a.device
+        ),
+    )
     print(format_rows(refer_table(cfg)))
 
 

@@ -9,13 +9,14 @@ envs run unpinned.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
+
+from lerobot_refertrack.cli import ArgumentParser
 
 
 @dataclass(frozen=True)
@@ -86,12 +87,18 @@ def _vector(size: int, cfg: SimBenchConfig, use_async: bool) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="refertrack-bench sim", description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="refertrack-bench sim", description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=SimBenchConfig.steps, help="timed steps per row")
     ap.add_argument("--cores", type=int, default=SimBenchConfig.cores, help="pin the single env to N cores (0: off)")
     ap.add_argument("--sizes", default="128,384", help="comma-separated camera sides")
     args = ap.parse_args(argv)
-    cfg = SimBenchConfig(steps=args.steps, cores=args.cores, sizes=tuple(int(s) for s in args.sizes.split(",")))
+    try:
+        sizes = tuple(int(s) for s in args.sizes.split(","))
+    except ValueError:
+        ap.error(f"--sizes must be comma-separated integers, got {args.sizes!r}")
+    if args.steps < 1 or args.cores < 0 or min(sizes) < 64:
+        ap.error(f"expected --steps >= 1, --cores >= 0 and --sizes >= 64, got {args.steps}, {args.cores}, {sizes}")
+    cfg = SimBenchConfig(steps=args.steps, cores=args.cores, sizes=sizes)
     rows = []
     all_cores = os.sched_getaffinity(0)
     for size in cfg.sizes:

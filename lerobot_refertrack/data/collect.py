@@ -14,7 +14,6 @@ staging folder, so ``<output>`` exists only once it is complete.
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing as mp
 import shutil
@@ -27,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.cli import ArgumentParser, checked
 from lerobot_refertrack.data.dataset_io import (
     merge_lerobot_datasets,
     prepare_output_root,
@@ -67,8 +67,22 @@ class CollectConfig:
                 f"num_episodes, chunk_episodes and workers must be >= 1, got "
                 f"{self.num_episodes}, {self.chunk_episodes}, {self.workers}"
             )
-        if len(self.mix) != 3 or any(w < 0 for w in self.mix) or sum(self.mix) <= 0:
+        if len(self.mix) != 3 or any(not w >= 0 for w in self.mix) or not 0 < sum(self.mix) < float("inf"):
             raise ValueError(f"mix must be three non-negative STT:DT:AT weights with a positive sum, got {self.mix}")
+        from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
+        from lerobot_refertrack.sim.episodes import TRAIN_SEED_LIMIT
+
+        if self.image_size < MIN_IMAGE_SIZE:
+            raise ValueError(f"image_size must be >= {MIN_IMAGE_SIZE} px, got {self.image_size}")
+        if self.num_slots < 1:
+            raise ValueError(f"num_slots must be >= 1, got {self.num_slots}")
+        if self.seed < 0 or self.seed_start < 0 or self.seed_start + self.num_episodes > TRAIN_SEED_LIMIT:
+            raise ValueError(
+                f"seed must be >= 0 and the training seeds seed_start .. seed_start + num_episodes within "
+                f"[0, {TRAIN_SEED_LIMIT}), got seed={self.seed}, seed_start={self.seed_start}"
+            )
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
 
 
 def episode_jobs(config: CollectConfig) -> list[EpisodeJob]:
@@ -136,6 +150,23 @@ def chunk_marker(parts: Path, k: int) -> Path:
     return parts / f"chunk_{k:05d}.json"
 
 
+def check_resumable(config: CollectConfig) -> dict:
+    """The settings a collection records; a ``ValueError`` naming the folder to delete when ``config.output`` holds a
+    started collection with other settings. Reads only."""
+    parts = parts_dir(Path(config.output))
+    recorded = {k: v for k, v in asdict(config).items() if k not in ("workers", "overwrite")}
+    settings = parts / "settings.json"
+    if settings.exists():
+        before = json.loads(settings.read_text())
+        if before != json.loads(json.dumps(recorded)):
+            diff = sorted(k for k in recorded if json.dumps(recorded[k]) != json.dumps(before.get(k)))
+            raise ValueError(
+                f"{parts} holds a collection started with other settings ({', '.join(diff)}): delete {parts} to "
+                "start over with these, or use another --output"
+            )
+    return recorded
+
+
 @quiet_writer_logs()
 def collect(config: CollectConfig) -> dict:
     """Runs (or resumes) the collection and merges it into ``config.output``. Returns the summary dict."""
@@ -148,13 +179,8 @@ def collect(config: CollectConfig) -> dict:
     parts = parts_dir(output)
     parts.mkdir(parents=True, exist_ok=True)
     settings = parts / "settings.json"
-    recorded = {k: v for k, v in asdict(config).items() if k not in ("workers", "overwrite")}
-    if settings.exists():
-        before = json.loads(settings.read_text())
-        if before != json.loads(json.dumps(recorded)):
-            diff = sorted(k for k in recorded if json.dumps(recorded[k]) != json.dumps(before.get(k)))
-            raise ValueError(f"{parts} was started with other settings ({', '.join(diff)}); use another --output")
-    else:
+    recorded = check_resumable(config)
+    if not settings.exists():
         settings.write_text(json.dumps(recorded, indent=1))
 
     jobs = episode_jobs(config)
@@ -239,8 +265,10 @@ def merge_parts(parts: Path, kind: str, root: Path, config: CollectConfig, featu
 
 
 def parse_args(argv: list[str] | None) -> CollectConfig:
+    """The collection config from the command line, validated (and checked against a started collection) before
+    anything is written: a bad argument exits 2 with one line."""
     d = CollectConfig()
-    p = argparse.ArgumentParser(prog="refertrack-collect", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="refertrack-collect", description=__doc__.split("\n")[0])
     p.add_argument("--output", default=d.output, help="dataset root to write")
     p.add_argument("--num_episodes", type=int, default=d.num_episodes, help="episodes attempted")
     p.add_argument("--mix", default=":".join(f"{w:g}" for w in d.mix), help="STT:DT:AT weights, e.g. 330:640:330")
@@ -257,23 +285,28 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     a = p.parse_args(argv)
     try:
         mix = tuple(float(w) for w in a.mix.split(":"))
-    except ValueError as err:
-        raise SystemExit(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}") from err
-    return CollectConfig(
-        output=a.output,
-        num_episodes=a.num_episodes,
-        mix=mix,
-        image_size=a.image_size,
-        num_slots=a.num_slots,
-        workers=a.workers,
-        chunk_episodes=a.chunk_episodes,
-        seed=a.seed,
-        seed_start=a.seed_start,
-        max_episode_steps=a.max_episode_steps,
-        keep_failed=a.keep_failed,
-        repo_id=a.repo_id,
-        overwrite=a.overwrite,
+    except ValueError:
+        p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
+    config = checked(
+        p,
+        lambda: CollectConfig(
+            output=a.output,
+            num_episodes=a.num_episodes,
+            mix=mix,
+            image_size=a.image_size,
+            num_slots=a.num_slots,
+            workers=a.workers,
+            chunk_episodes=a.chunk_episodes,
+            seed=a.seed,
+            seed_start=a.seed_start,
+            max_episode_steps=a.max_episode_steps,
+            keep_failed=a.keep_failed,
+            repo_id=a.repo_id,
+            overwrite=a.overwrite,
+        ),
     )
+    checked(p, lambda: check_resumable(config))
+    return config
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,7 +13,6 @@ pass is re-written into a staging dataset. All of it is merged with LeRobot's ``
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.cli import ArgumentParser, checked
 from lerobot_refertrack.data.dataset_io import (
     merge_lerobot_datasets,
     quiet_writer_logs,
@@ -152,7 +152,7 @@ def mix(config: MixConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="refertrack-mix", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="refertrack-mix", description=__doc__.split("\n")[0])
     p.add_argument("--nav", required=True, help="navigation dataset root")
     p.add_argument("--qa", required=True, help="Refer-QA dataset root")
     p.add_argument("--output", required=True, help="mixed dataset root")
@@ -161,7 +161,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repo_id", default=MixConfig.repo_id)
     p.add_argument("--overwrite", action="store_true")
     a = p.parse_args(argv)
-    summary = mix(MixConfig(a.nav, a.qa, a.output, a.qa_per_nav, a.seed, a.repo_id, a.overwrite))
+    config = checked(p, lambda: MixConfig(a.nav, a.qa, a.output, a.qa_per_nav, a.seed, a.repo_id, a.overwrite))
+    for name in ("nav", "qa"):  # the inputs, checked before anything is written
+        if not Path(getattr(a, name)).is_dir():
+            p.error(f"--{name} dataset root {getattr(a, name)} does not exist")
+        checked(p, lambda name=name: schema_of(Path(getattr(a, name))))
+    if Path(a.output).exists() and not a.overwrite:
+        p.error(f"--output {a.output} already exists; pass --overwrite to replace it")
+    summary = mix(config)
     print(json.dumps(summary, indent=1))
 
 

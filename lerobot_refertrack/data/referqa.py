@@ -18,7 +18,6 @@ simulator with captions generated from their attributes (``lerobot_refertrack.da
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.cli import ArgumentParser, checked
 from lerobot_refertrack.data.dataset_io import prepare_output_root, publish, quiet_writer_logs
 from lerobot_refertrack.data.sources import PersonCrop, PersonSource
 
@@ -235,7 +235,7 @@ def write_referqa(
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="refertrack-referqa", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="refertrack-referqa", description=__doc__.split("\n")[0])
     p.add_argument("--output", required=True, help="dataset root to write (published only when complete)")
     p.add_argument("--num_images", type=int, default=1000, help="composite images (each gives 3-4 questions)")
     p.add_argument("--synth_pedes", default=None, help="a SYNTH-PEDES folder; default: people from the simulator")
@@ -247,11 +247,22 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repo_id", default=ReferQAConfig.repo_id)
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset with the same schema")
     args = p.parse_args(argv)
-    config = ReferQAConfig(num_slots=args.num_slots, image_size=args.image_size, seed=args.seed, repo_id=args.repo_id)
+    from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
+
+    if args.num_images < 1:
+        p.error(f"--num_images must be >= 1, got {args.num_images}")
+    if args.image_size < MIN_IMAGE_SIZE:
+        p.error(f"--image_size must be >= {MIN_IMAGE_SIZE} px (the navigation data's minimum), got {args.image_size}")
+    config = checked(
+        p,
+        lambda: ReferQAConfig(
+            num_slots=args.num_slots, image_size=args.image_size, seed=args.seed, repo_id=args.repo_id
+        ),
+    )
     if args.synth_pedes:
         from lerobot_refertrack.data.sources import SynthPedesSource
 
-        source = SynthPedesSource(args.synth_pedes, args.captions, args.backgrounds)
+        source = checked(p, lambda: SynthPedesSource(args.synth_pedes, args.captions, args.backgrounds))
     else:
         from lerobot_refertrack.data.sim_source import SimPersonSource
 

@@ -9,7 +9,6 @@ to ``<out>/table.md``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from collections import Counter
@@ -17,6 +16,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from lerobot_refertrack.cli import ArgumentParser
 from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
 
 
@@ -64,12 +64,14 @@ def evaluate_split(
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--splits", nargs="+", default=["STT", "DT", "AT"])
+    p = ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--splits", nargs="+", default=["STT", "DT", "AT"], choices=("STT", "DT", "AT"))
     p.add_argument("--image_size", type=int, default=128, help="render size (the metrics scale their pixel bounds)")
     p.add_argument("--limit", type=int, default=None, help="at most this many episodes per suite")
     p.add_argument("--out", default="outputs/expert_eval")
     args = p.parse_args(argv)
+    if args.image_size < 64 or (args.limit is not None and args.limit < 1):
+        p.error(f"expected --image_size >= 64 and --limit >= 1, got {args.image_size}, {args.limit}")
     from lerobot_refertrack.sim.metrics import format_table
 
     out = Path(args.out)

@@ -31,8 +31,18 @@ from lerobot_refertrack.sim.scene import line_of_sight, path_length, wrap_angle
 @dataclass
 class OracleConfig:
     follow_distance: float = 1.2  # m: the goal lies this far behind the target (the paper's ~1.2 m)
-    backup_distance: float = 0.9  # m: closer to the target than this, the robot backs up
-    backup_gain: float = 1.5  # m/s per m: backing speed per metre inside backup_distance
+    backup_distance: float = 1.0  # m: the target closer than this (now or within safety_s), the robot backs up ...
+    backup_gain: float = 1.5  # m/s per m: ... at the target's closing speed plus this per metre inside follow_distance
+    predict_s: float = 2.0  # s of the target's remaining route predicted at its top speed
+    safety_s: float = 1.5  # s: the target predicted within backup_distance this soon already makes the robot back up
+    reverse_within: float = 1.0  # m: a differential robot reverses (facing the target) to a goal behind it this close
+    pursuit_range: float = 3.0  # m: within this, in view and with a free straight line, the robot pursues the target
+    straight_margin: float = 0.1  # m added to the robot radius for the straight line of the pursuit
+    margin_exit: float = 0.5  # m around a robot standing in an inflated margin opened for its path out
+    view_tries: int = 40  # path points tested for a line of sight to the target, from the target back
+    view_bias: float = 0.6  # rad: on a path with the target in line of sight, the heading leans this far towards it
+    stuck_steps: int = 3  # steps of commanded forward motion without moving before the robot backs out ...
+    unstick_steps: int = 4  # ... for this many steps
     goal_tolerance: float = 0.15  # m: within this of the goal, translation stops (only turning)
     inflation_margin: float = 0.15  # m added to the robot radius when inflating (slack for the sim's half-cell test)
     human_clearance: float = 0.15  # m added to a distractor's radius + robot radius to block it in the plan
@@ -50,6 +60,7 @@ class OracleConfig:
     feedforward: float = 1.0  # fraction of the target's velocity added to the translation command
     heading_stop: float = 1.2  # rad: a non-holonomic robot does not drive forward beyond this heading error
     accel_scale: float = 1.0  # fraction of the robot's acceleration limits used for smoothing
+    holonomic: bool = False  # False: differential commands (vx, 0, wz) as the paper's expert; True: also vy
 
     def __post_init__(self) -> None:
         if self.follow_distance <= 0 or self.lookahead <= 0 or self.path_spacing <= 0:
@@ -71,6 +82,19 @@ def follow_goal(target_xy: np.ndarray, target_yaw: float, walking: bool, robot_x
     back = -np.array([math.cos(target_yaw), math.sin(target_yaw)])
     direction = back if walking and float(back @ line) > 0.0 else line
     return target_xy + distance * direction
+
+
+def predict_positions(target, horizon_s: float, dt: float) -> np.ndarray:
+    """``(M, 2)`` positions of ``target`` (a ``HumanState``) now and every ``dt`` for ``horizon_s`` seconds, walking its
+    remaining route at its top speed without pauses or turns in place (the earliest it can get anywhere)."""
+    m = int(round(horizon_s / dt)) + 1
+    route = np.asarray(target.remaining_route, dtype=np.float64).reshape(-1, 2)
+    here = np.asarray(target.position, dtype=np.float64)
+    if target.status == "finished" or len(route) < 2 or target.max_speed <= 0:
+        return np.repeat(here[None], m, axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])  # (N,)
+    s = np.minimum(np.arange(m) * target.max_speed * dt, cum[-1])  # (M,)
+    return np.stack([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])], axis=1)
 
 
 def block_discs(blocked: np.ndarray, grid, centres: list[np.ndarray], radii: list[float]) -> np.ndarray:
@@ -102,11 +126,16 @@ class OracleExpert:
     def reset(self) -> None:
         self._static_key = None
         self._static_blocked = None
+        self._tight_key = None
+        self._tight_blocked = None
         self._path: np.ndarray | None = None
         self._steps_since_plan = 0
         self._prev_lin_err: float | None = None
         self._prev_ang_err: float | None = None
         self._prev_cmd = np.zeros(3)
+        self._mode = ""
+        self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
+        self._unstick = 0  # steps left of backing out of a wall contact
         self.last_info: dict = {}
 
     def _static(self, state) -> np.ndarray:
@@ -136,6 +165,37 @@ class OracleExpert:
             return start
         near = geo.nearest_free_cell(blocked, start)
         return start if near is None else near
+
+    def _tight(self, state) -> np.ndarray:
+        """The static grid inflated by the robot radius plus ``straight_margin`` only (for straight drives)."""
+        key = id(state.grid.occupied)
+        if key != self._tight_key:
+            r = (state.robot_radius + self.config.straight_margin) / state.grid.resolution
+            self._tight_blocked = geo.inflate(state.grid.occupied, r)
+            self._tight_key = key
+        return self._tight_blocked
+
+    def _straight_free(self, state, a: np.ndarray, b: np.ndarray, stop_short: float = 0.0) -> bool:
+        """Whether the robot could drive straight from ``a`` towards ``b``, up to ``stop_short`` metres before it: no
+        cell of ``_tight`` on the way (the robot's own cell, in a margin, is ignored)."""
+        blocked, grid = self._tight(state), state.grid
+        d = float(np.hypot(*(b - a)))
+        end = a + (b - a) * max(d - stop_short, 0.0) / max(d, 1e-9)
+        n = max(2, int(np.ceil(np.hypot(*(end - a)) / (0.5 * grid.resolution))) + 1)
+        pts = a[None] + np.linspace(0.0, 1.0, n)[:, None] * (end - a)[None]  # (n, 2)
+        rc = grid.world_to_cell(pts)
+        if not grid.in_bounds(rc).all():
+            return False
+        hit = blocked[rc[:, 0], rc[:, 1]]  # (n,)
+        if hit[np.hypot(*(pts - a).T) > grid.resolution].any():  # the robot's own cell may lie in the margin
+            return False
+        others = [h for h in state.humans if not h.is_target]
+        if not others:
+            return True
+        centres = np.array([h.position for h in others], dtype=np.float64)  # (P, 2)
+        radii = np.array([h.radius for h in others]) + state.robot_radius + self.config.straight_margin  # (P,)
+        here = np.hypot(*(centres - a).T) >= radii  # a person already touching the robot does not block its way out
+        return not bool(((geo.segment_point_distance(a, end, centres) < radii) & here).any())
 
     def _sees(self, state, xy: np.ndarray) -> bool:
         """Whether the target is in view from ``xy``: no wall cell and no other person on the line of sight."""
@@ -180,6 +240,40 @@ class OracleExpert:
                 return dense[i]
         return dense[geo.point_at_distance_from_end(dense, c.follow_distance)]
 
+    def view_index(self, state, path: np.ndarray) -> int:
+        """The goal on a path that ends at the target: walking back from the target, the first point at least
+        ``follow_distance`` from it (straight) that sees it past walls and people; the point ``follow_distance`` of
+        path before the end when none does."""
+        c, tgt = self.config, np.asarray(state.target.position, dtype=np.float64)
+        far = np.hypot(path[:, 0] - tgt[0], path[:, 1] - tgt[1]) >= c.follow_distance
+        for i in np.flatnonzero(far)[::-1][: c.view_tries]:
+            if self._sees(state, path[i]):
+                return int(i)
+        return geo.point_at_distance_from_end(path, c.follow_distance)
+
+    def plan_to_target(self, state) -> np.ndarray:
+        """A densified world path ``(M, 2)`` from the robot to the target over the inflated static grid (people do
+        not block the robot, but it keeps clear of them), ending exactly on the target; the straight line when A*
+        finds none."""
+        c, grid = self.config, state.grid
+        blocked = self._blocked(state, with_target=False)
+        rows, cols = blocked.shape
+        start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
+        start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
+        if blocked[start]:  # in a margin: the path leaves from where the robot stands, through the margin around it
+            near = block_discs(np.zeros_like(blocked), grid, [state.robot.position], [c.margin_exit])
+            blocked = blocked & ~(near & ~self._tight(state))
+        start = self._leave_margin(blocked, start)
+        tgt = np.asarray(state.target.position, dtype=np.float64)
+        end = geo.nearest_free_cell(blocked, tuple(int(v) for v in grid.world_to_cell(tgt)))
+        cells = None if end is None else geo.astar(blocked, start, end, c.max_expansions)
+        if cells is None or len(cells) < 2:
+            pts = np.stack([state.robot.position, tgt])
+        else:
+            pts = grid.cell_to_world(cells)
+            pts[0], pts[-1] = state.robot.position, tgt
+        return geo.densify(pts, c.path_spacing)
+
     def plan(self, state, goal_xy: np.ndarray) -> np.ndarray:
         """A densified world path ``(M, 2)`` from the robot to the free cell nearest ``goal_xy`` (straight line when
         A* finds none)."""
@@ -202,82 +296,130 @@ class OracleExpert:
         return geo.densify(pts, c.path_spacing)
 
     def act(self, state) -> np.ndarray:
-        """The body-frame velocity command ``(3,)`` float32 [vx, vy, wz] for this state."""
+        """The body-frame velocity command ``(3,)`` float32 [vx, vy, wz] for this state (vy = 0 unless holonomic)."""
         c = self.config
         robot, tgt, lim, dt = state.robot, state.target, state.limits, state.dt
         p = np.asarray(robot.position, dtype=np.float64)
-        to_target = np.asarray(tgt.position, dtype=np.float64) - p
+        yaw = float(robot.yaw)
+        tgt_xy = np.asarray(tgt.position, dtype=np.float64)
+        to_target = tgt_xy - p
         dist = float(np.hypot(*to_target))
-        walking = tgt.status == "walking" and float(np.hypot(*tgt.velocity)) > 0.05
-        goal = self.choose_goal(state, walking)
+        tgt_vel = np.asarray(tgt.velocity, dtype=np.float64)
+        u_away = -to_target / max(dist, 1e-6)  # unit, target -> robot
+        closing = max(0.0, -float(tgt_vel @ u_away))  # m/s the target walks at the robot
 
-        if self._path is None or self._steps_since_plan >= c.replan_every:
-            self._path = self.plan(state, goal)
-            self._steps_since_plan = 0
-        self._steps_since_plan += 1
-        path = self._path
-        i0 = geo.closest_index(path, p)
-        remaining = path_length(path[i0:]) + float(np.hypot(*(path[i0] - p)))
-        i_look = geo.lookahead_index(path, i0, c.lookahead)
-        i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
-        chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
-
-        holonomic = float(lim.max_velocity[1]) > 1e-6
+        # Where the target will be: its remaining route at its top speed (the oracle may read it), and how close it
+        # comes to where the robot stands now within the safety horizon.
+        future = predict_positions(tgt, c.predict_s, dt)  # (M, 2), now first
+        k = max(1, int(round(c.safety_s / dt)))
+        closest = float(np.hypot(*(future[: k + 1] - p).T).min())
         face_target = math.atan2(to_target[1], to_target[0])
-        to_chase = chase - p
-        chase_heading = math.atan2(to_chase[1], to_chase[0]) if np.hypot(*to_chase) > 1e-6 else face_target
-        # A holonomic base drives along the path while its camera keeps the target centred. A differential one
-        # turns towards the chased point while travelling, and towards the target once it is there.
-        travelling = remaining > c.goal_tolerance and dist >= c.backup_distance
-        desired_yaw = chase_heading if (travelling and not holonomic) else face_target
-        ang_err = wrap_angle(desired_yaw - float(robot.yaw))
-        wz = float(geo.pd_command(np.array([ang_err]), self._maybe(self._prev_ang_err), c.kp_ang, c.kd_ang, dt)[0])
-        self._prev_ang_err = ang_err
+        holonomic = c.holonomic and float(lim.max_velocity[1]) > 1e-6
 
-        tgt_vel_body = geo.world_to_body(np.asarray(tgt.velocity, float), float(robot.yaw)) * c.feedforward
-        if dist < c.backup_distance:
-            mode = "backup"
-            away = geo.world_to_body(-to_target / max(dist, 1e-6), float(robot.yaw))
-            v = away * c.backup_gain * (c.backup_distance - dist) + np.minimum(tgt_vel_body, 0.0)
-            if remaining > c.goal_tolerance:  # the follow point lies elsewhere (e.g. where the target is in view)
-                v = v + geo.world_to_body(to_chase / max(float(np.hypot(*to_chase)), 1e-6), float(robot.yaw)) * (
-                    c.kp_lin * remaining
-                )
-            self._prev_lin_err = None
-        elif remaining <= c.goal_tolerance:
-            mode = "hold"
-            v = tgt_vel_body if walking else np.zeros(2)
-            self._prev_lin_err = None
-        else:
-            mode = "follow"
+        if (
+            dist <= c.pursuit_range
+            and self._straight_free(state, p, tgt_xy, c.follow_distance)
+            and self._sees(state, p)
+        ):
+            # In view and nothing in the way: face the target and hold the distance along the line (a differential
+            # robot then trails the target's own way round corners, camera on it).
+            mode = "pursue"
+            goal, chase, remaining = tgt_xy + c.follow_distance * u_away, tgt_xy, dist - c.follow_distance
+            radial = -float(tgt_vel @ u_away) * c.feedforward  # the target's speed away from the robot (signed)
             speed = float(
                 geo.pd_command(np.array([remaining]), self._maybe(self._prev_lin_err), c.kp_lin, c.kd_lin, dt)[0]
             )
             self._prev_lin_err = remaining
-            direction = geo.world_to_body(to_chase / max(float(np.hypot(*to_chase)), 1e-6), float(robot.yaw))
-            v = direction * max(speed, 0.0) + tgt_vel_body * (direction @ tgt_vel_body > 0)
-        if not holonomic:
-            fwd = float(v[0]) if mode == "backup" else float(np.hypot(*v)) * max(0.0, math.cos(ang_err))
-            if mode != "backup" and abs(ang_err) > c.heading_stop:
+            v_world = -u_away * (speed + radial)
+            to_chase, n_chase = to_target, dist
+        else:
+            # Out of straight reach: the shortest path to the target (the reference's geodesic), its last
+            # follow_distance cut off, chased at a lookahead point (the corner first on a sharp bend).
+            path = self.plan_to_target(state)
+            i_goal = self.view_index(state, path)
+            goal = path[i_goal]
+            i0 = geo.closest_index(path[: i_goal + 1], p)
+            remaining = path_length(path[i0 : i_goal + 1]) + float(np.hypot(*(path[i0] - p)))
+            i_look = min(geo.lookahead_index(path, i0, c.lookahead), len(path) - 1)
+            i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
+            chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
+            to_chase = chase - p
+            n_chase = float(np.hypot(*to_chase))
+            u_chase = to_chase / n_chase if n_chase > 1e-6 else np.zeros(2)
+            if remaining <= c.goal_tolerance:
+                mode = "hold"
+                v_world = np.zeros(2)
+                self._prev_lin_err = None
+            else:
+                mode = "path"
+                speed = float(
+                    geo.pd_command(np.array([remaining]), self._maybe(self._prev_lin_err), c.kp_lin, c.kd_lin, dt)[0]
+                )
+                self._prev_lin_err = remaining
+                ff = tgt_vel * c.feedforward
+                v_world = u_chase * max(speed, 0.0) + (ff if float(u_chase @ ff) > 0 else 0.0)
+        self._mode = mode
+        # backing up: the target is (or within the safety horizon will be) closer than backup_distance
+        backup = min(dist, closest) < c.backup_distance
+        if backup:
+            mode = "backup"
+            back = closing + c.backup_gain * max(c.follow_distance - dist, 0.0)  # m/s away from the target
+            v_away = float(v_world @ u_away)
+            if v_away < back:
+                v_world = v_world + (back - v_away) * u_away
+            self._prev_lin_err = None
+
+        # The heading: along the path while travelling forward to a goal ahead; facing the target (the camera must
+        # keep it in view) when holding, backing up, or when the goal lies behind the robot (it reverses there).
+        body = geo.world_to_body(v_world, yaw)
+        reverse = body[0] < 0 and (backup or n_chase < c.reverse_within)
+        travelling = mode == "path" and not reverse and not holonomic
+        desired_yaw = math.atan2(to_chase[1], to_chase[0]) if travelling and n_chase > 1e-6 else face_target
+        if travelling and line_of_sight(p, tgt_xy, state.grid):  # keep the camera on the target where it can
+            desired_yaw += float(np.clip(wrap_angle(face_target - desired_yaw), -c.view_bias, c.view_bias))
+        ang_err = wrap_angle(desired_yaw - yaw)
+        wz = float(geo.pd_command(np.array([ang_err]), self._maybe(self._prev_ang_err), c.kp_ang, c.kd_ang, dt)[0])
+        self._prev_ang_err = ang_err
+        if holonomic:
+            v = body
+        else:  # differential: only the part of the wanted velocity along the heading, signed (negative: reverse)
+            fwd = float(body[0])
+            if travelling and abs(ang_err) > c.heading_stop:
                 fwd = 0.0
             v = np.array([fwd, 0.0])
 
+        # Wall contact: forward commanded, no motion measured. Back out for a few steps (a replan follows).
+        moving = abs(float(robot.velocity[0])) > 0.05 or abs(float(robot.velocity[1])) > 0.05
+        self._stuck = self._stuck + 1 if float(self._prev_cmd[0]) > 0.2 and not moving else 0
+        if self._stuck >= c.stuck_steps:
+            self._unstick, self._stuck = c.unstick_steps, 0
+        if self._unstick > 0:
+            self._unstick -= 1
+            mode = "unstick"
+            v = np.array([-0.5, 0.0])
         desired = np.array([v[0], v[1], wz])
         high = np.asarray(lim.max_velocity, dtype=np.float64)
         low = np.array([float(lim.min_vx), -high[1], -high[2]])
         # A saturated translation keeps its direction: scale both axes, not each alone.
         lin = desired[:2]
         scale = 1.0
-        for k in range(2):
-            bound = high[k] if lin[k] >= 0 else -low[k]
-            if abs(lin[k]) > bound > 0:
-                scale = min(scale, bound / abs(lin[k]))
+        for j in range(2):
+            bound = high[j] if lin[j] >= 0 else -low[j]
+            if abs(lin[j]) > bound > 0:
+                scale = min(scale, bound / abs(lin[j]))
         desired[:2] = lin * scale
         cmd = geo.smooth_command(
             self._prev_cmd, desired, np.asarray(lim.max_acceleration) * c.accel_scale, dt, low, high
         )
         self._prev_cmd = cmd
-        self.last_info = {"mode": mode, "distance": dist, "remaining": remaining, "goal": goal, "chase": chase}
+        self.last_info = {
+            "mode": mode,
+            "distance": dist,
+            "remaining": remaining,
+            "goal": goal,
+            "chase": chase,
+            "closest_ahead": closest,
+        }
         return cmd.astype(np.float32)
 
     @staticmethod

@@ -28,7 +28,9 @@ class EvtTrackEnvConfig(EnvConfig):
     fps: int = 10  # control rate (EVT-Bench: 10 Hz)
     image_size: int = 384  # square camera side in pixels (EVT-Bench: 384; the CPU setups use 128)
     num_slots: int = 20  # K, catalog rows (the paper's code: 20)
-    detector: str = "gt"  # "gt" (occlusion-aware ground truth), "sim" (noisy detector + ByteTrack) or "module:attr"
+    # "sim" (the noisy detector + ByteTrack ids the data is collected with), "gt" (occlusion-aware ground truth: say
+    # so beside any result) or "module:attr"
+    detector: str = "sim"
     suite: str | None = "val"  # packaged episode suite (sim/suites/{suite}_{task}.json); None = seed-sampled
     phrasing: str = "train"  # instruction phrasing set: "train" or "heldout"
     episode_length: int = 300  # step cap (EVT-Bench: 300)

@@ -52,10 +52,15 @@ MIN_IMAGE_SIZE = 64  # below this a person at 3 m is a few pixels: too small to 
 class SimConfig:
     dt: float = 0.1  # seconds per step (10 Hz)
     max_vx: float = 1.5  # m/s forward speed limit
-    min_vx: float = -0.5  # m/s backward speed limit
+    min_vx: float = -1.5  # m/s backward speed limit (EVT-Bench: backward as fast as forward)
     max_vy: float = 0.5  # m/s lateral speed limit (either side)
-    max_wz: float = 1.5  # rad/s yaw-rate limit (either side)
+    max_wz: float = 1.5  # rad/s yaw-rate limit (either side; EVT-Bench: about 1.57)
+    # Ours, on purpose: an acceleration limit (EVT-Bench has none), so that a policy's velocity is that of a base with
+    # mass; 2 m/s^2 reaches full speed in 0.75 s.
     max_acc: tuple[float, float, float] = (2.0, 2.0, 4.0)  # m/s^2, m/s^2, rad/s^2 acceleration limits
+    # As EVT-Bench: only walls and furniture block the robot, people do not (and people never avoid the robot).
+    # True makes distractors block it (a person walking into the robot still never pins it).
+    robot_blocked_by_people: bool = False
     camera_height_m: float = 1.2  # camera above the floor
     hfov_deg: float = 90.0  # square camera, so also the vertical fov
     max_humans: int = 8  # the target plus at most 7 distractors
@@ -168,13 +173,16 @@ class EvtTrackEnv(gym.Env):
     # -- gym API ----------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        # A suite runs its episodes in order from the last seeded reset: reset(seed=s) is episode s, the unseeded
+        # resets after it s+1, s+2, ... (so reset(seed=s) then reset() is deterministic, as gymnasium requires).
         if seed is None:
             ep_seed = int(self.np_random.integers(0, 2**31 - 1))
             if self.suite is not None:
                 ep_seed = self._suite_cursor
-                self._suite_cursor += 1
         else:
             ep_seed = int(seed)
+        if self.suite is not None:
+            self._suite_cursor = ep_seed + 1
         if self.suite is not None:
             eps = self.suite["episodes"]
             entry = eps[ep_seed % len(eps)]
@@ -182,6 +190,7 @@ class EvtTrackEnv(gym.Env):
         self.episode = ep = sample_episode(self.split, ep_seed, self.cfg.episode, self.cfg.scene, self.cfg.humans)
         self.task_description = self.task = ep.instructions[self.phrasing]
         self._det_rng = np.random.default_rng([ep_seed, 11])
+        self._motion_rng = np.random.default_rng([ep_seed, 17])  # the people's per-step speeds
         if hasattr(self.detector, "reset"):
             self.detector.reset()
         w = self.world
@@ -221,9 +230,7 @@ class EvtTrackEnv(gym.Env):
         clipped = np.clip(a, self.action_low, self.action_high)
         self.clipped += int((clipped != a).sum())
         self._move_robot(clipped)
-        blocked = [h.blocked_ahead(self.humans) for h in self.humans]  # decided on one snapshot for everyone
-        for h, b in zip(self.humans, blocked):
-            h.step(self.cfg.dt, self.robot_xy, blocked=b)
+        self._move_humans()
         self.t += 1
         obs = self._observe()
         m = self.cfg.metrics
@@ -279,6 +286,8 @@ class EvtTrackEnv(gym.Env):
                 remaining_route=h.remaining_route(),
                 attributes=dict(h.attributes),
                 radius=self.cfg.humans.radius_m,
+                max_speed=h.speed
+                * (self.cfg.humans.target_speed_factor if h.is_target else self.cfg.humans.distractor_speed_factor)[1],
             )
             for h in self.humans
         )
@@ -323,12 +332,34 @@ class EvtTrackEnv(gym.Env):
         self.robot_yaw = float(wrap_angle(self.robot_yaw + vel[2] * dt))
         self.robot_vel = vel
 
+    def _move_humans(self) -> None:
+        """EVT-Bench's walkers: the target walks on whatever the robot does, at a speed redrawn every step; a
+        distractor walks only while it is within ``distractor_active_m`` of the robot or the target."""
+        hc = self.cfg.humans
+        blocked = [h.blocked_ahead(self.humans) for h in self.humans]  # decided on one snapshot for everyone
+        tgt_xy = self.humans[0].position
+        for h, b in zip(self.humans, blocked):
+            lo, hi = hc.target_speed_factor if h.is_target else hc.distractor_speed_factor
+            speed = h.speed * float(self._motion_rng.uniform(lo, hi))
+            active = True
+            if not h.is_target and hc.distractor_active_m > 0:
+                here = h.position
+                near = min(np.hypot(*(here - self.robot_xy)), np.hypot(*(here - tgt_xy)))
+                active = bool(near <= hc.distractor_active_m)
+            h.step(self.cfg.dt, speed, active=active, blocked=b)
+
     def _free(self, xy: np.ndarray) -> bool:
+        """Whether the robot may move to ``xy``: no wall or furniture, and (with ``robot_blocked_by_people``) no
+        distractor overlapped more than now. People never avoid the robot, so one that walks into it does not pin it:
+        moves that leave it are free."""
         r = self.cfg.episode.robot_radius_m
         if not self.episode.scene.grid.is_free(xy, r):
             return False
+        if not self.cfg.robot_blocked_by_people:
+            return True
         for h in self.humans[1:]:  # the target is not an obstacle: coming within 0.5 m of it is the collision
-            if np.hypot(*(h.position - xy)) < r + h.cfg.radius_m:
+            d_new = np.hypot(*(h.position - xy))
+            if d_new < r + h.cfg.radius_m and d_new < np.hypot(*(h.position - self.robot_xy)):
                 return False
         return True
 

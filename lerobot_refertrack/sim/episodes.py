@@ -21,21 +21,31 @@ import numpy as np
 from lerobot_refertrack.schema import ATTRIBUTES
 from lerobot_refertrack.sim.humans import HAIR_COLORS, SKIN_TONES, HumanConfig, sample_attributes
 from lerobot_refertrack.sim.instructions import choose_named, make_instruction
-from lerobot_refertrack.sim.scene import PathPlanner, Scene, SceneConfig, generate_scene, line_of_sight, wrap_angle
+from lerobot_refertrack.sim.scene import (
+    PathPlanner,
+    Scene,
+    SceneConfig,
+    generate_scene,
+    line_of_sight,
+    rasterize,
+    wrap_angle,
+)
 
 SPLITS: tuple[str, ...] = ("STT", "DT", "AT")
 TRAIN_SEED_LIMIT = 10_000_000  # training seeds are in [0, this)
 VAL_SEED_BASE = 900_000_000  # val suite seeds start here (per split: + 1_000_000 * split index)
-SUITE_VERSION = 1  # bump when the generator changes what a seed produces
+SUITE_VERSION = 2  # bump when the generator or the motion changes what a seed produces (2: EVT-Bench walkers)
 
 
 @dataclass(frozen=True)
 class EpisodeConfig:
     distractor_probs: tuple[float, ...] = (0.05, 0.05, 0.05, 0.1, 0.1, 0.15, 0.5)  # P(1..7 distractors), DT/AT
-    route_length_m: tuple[float, float] = (9.0, 20.0)  # the target's route length range
+    route_length_m: tuple[float, float] = (8.0, 16.0)  # the target's route length range (most end before the cap)
     route_goals: tuple[int, int] = (2, 4)  # intermediate goals per route, inclusive
     min_goal_spacing_m: float = 3.0  # consecutive route goals at least this far apart
-    start_distance_m: tuple[float, float] = (2.1, 2.8)  # robot behind the target at reset (> the 2 m stop radius)
+    start_distance_m: tuple[float, float] = (1.6, 2.6)  # robot behind the target at reset
+    crossing_prob: float = 0.5  # DT/AT: a distractor's route crosses the target's route (walks between them)
+    crossing_start_m: tuple[float, float] = (2.5, 6.0)  # a crossing route starts this far from its crossing point
     wait_steps: tuple[int, int] = (5, 15)  # steps the target waits after its route before the episode ends
     robot_radius_m: float = 0.25  # the robot's disc
     hidden_half_angle_deg: float = 60.0  # AT distractors start outside this half-angle of the robot's heading
@@ -114,6 +124,39 @@ def _route(
     return route
 
 
+def _crossing_route(
+    rng: np.random.Generator,
+    planner: PathPlanner,
+    free: np.ndarray,
+    scene: Scene,
+    cfg: EpisodeConfig,
+    target: np.ndarray,
+) -> np.ndarray | None:
+    """A route through a point of the target's route (between 25% and 75% of it), coming from one side and leaving on
+    the other, so that the person walks across the target's way (and, behind it, the robot's line of sight)."""
+    seg = np.hypot(*np.diff(target, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s_c = float(rng.uniform(0.25, 0.75) * cum[-1])
+    i = int(np.clip(np.searchsorted(cum, s_c) - 1, 0, len(target) - 2))
+    t = (s_c - cum[i]) / max(seg[i], 1e-9)
+    cross = target[i] + t * (target[i + 1] - target[i])
+    cells = np.argwhere(free)
+    pts = scene.grid.cell_to_world(cells)  # (F, 2) free cell centres
+    d = np.hypot(pts[:, 0] - cross[0], pts[:, 1] - cross[1])
+    starts = np.flatnonzero((d >= cfg.crossing_start_m[0]) & (d <= cfg.crossing_start_m[1]))
+    if starts.size == 0:
+        return None
+    p0 = pts[starts[int(rng.integers(starts.size))]]
+    ahead = np.flatnonzero((d >= cfg.crossing_start_m[0]) & (((pts - cross) @ (cross - p0)) > 0))
+    if ahead.size == 0:
+        return None
+    goal = pts[ahead[int(rng.integers(ahead.size))]]
+    a, b = planner.plan(p0, cross), planner.plan(cross, goal)
+    if a is None or b is None:
+        return None
+    return np.vstack([a, b[1:]])
+
+
 def _distinct_attributes(target: dict[str, str], named: tuple[str, ...], rng: np.random.Generator) -> dict[str, str]:
     """A distractor's attributes: shares some with the target but differs in >= 1 named attribute."""
     attrs = dict(target)
@@ -181,11 +224,15 @@ def sample_episode(
         speed = float(rng.uniform(*hcfg.speed_mps))
         humans = [HumanSpec(0, target_attrs, skin, hair, acc, route, speed, _pauses(rng, _len(route), hcfg), True)]
         n_extra = 0 if split == "STT" else 1 + int(rng.choice(len(cfg.distractor_probs), p=cfg.distractor_probs))
+        if split == "AT":  # the camera sees a person over low furniture: only walls hide one
+            walls_only = rasterize(list(scene.walls), scene.width, scene.depth, scene.grid.resolution)
         ok = True
         for k in range(n_extra):
             placed = None
+            crossing = bool(rng.random() < cfg.crossing_prob)
             for _try in range(30):
-                r = _route(rng, planner, free, scene, cfg)
+                r = _crossing_route(rng, planner, free, scene, cfg, route) if crossing else None
+                r = _route(rng, planner, free, scene, cfg) if r is None else r
                 if r is None:
                     continue
                 p0 = r[0]
@@ -194,7 +241,9 @@ def sample_episode(
                 if split == "AT":
                     v = p0 - robot_xy
                     off = abs(wrap_angle(np.arctan2(v[1], v[0]) - robot_yaw))
-                    if off < np.deg2rad(cfg.hidden_half_angle_deg) and line_of_sight(robot_xy, p0, scene.grid):
+                    side = np.array([-v[1], v[0]]) / max(float(np.hypot(*v)), 1e-9) * hcfg.radius_m * 1.5
+                    seen = any(line_of_sight(robot_xy, q, walls_only) for q in (p0, p0 + side, p0 - side))
+                    if off < np.deg2rad(cfg.hidden_half_angle_deg) and seen:  # edges count; seen over furniture
                         continue
                 placed = r
                 break

@@ -6,6 +6,10 @@ rollout as ``lerobot-eval``, batched over a vector env); each sub-env records it
 
     refertrack-eval --policy-path outputs/train/refertrack_tiny/checkpoints/last/pretrained_model \\
         --splits STT,DT,AT --image-size 128 --n-episodes 100 --batch-size 2 --device cpu
+    refertrack-eval --baseline servo --splits STT,DT,AT --image-size 128   # zero, servo or oracle (sim/baselines.py)
+
+The catalog comes from the noisy detector with ByteTrack ids (``--detector sim``, the one expert data is collected
+with) unless ``--detector gt`` is given; tables from the ground-truth detector say so in their row label.
 
 torch and lerobot's eval are imported only when a policy is evaluated: the rest of this room stays torch-free.
 """
@@ -20,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_refertrack.cli import ArgumentParser
 from lerobot_refertrack.sim.episodes import SPLITS
 from lerobot_refertrack.sim.metrics import BenchResult, aggregate, format_table
 
@@ -61,7 +66,7 @@ def eval_lerobot_policy(
     batch_size: int,
     device: str,
     start_seed: int = 0,
-    detector: str = "gt",
+    detector: str = "sim",
     phrasing: str = "train",
     videos_dir: Path | None = None,
     max_videos: int = 0,
@@ -114,41 +119,76 @@ def eval_lerobot_policy(
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="refertrack-eval", description="EVT-Bench SR / TR / CR per split on evt_track")
-    ap.add_argument("--policy-path", required=True, help="a pretrained LeRobot policy directory or hub id")
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The arguments, validated before anything runs: a bad one exits 2 with one line on stderr."""
+    from lerobot_refertrack.sim.baselines import BASELINES
+    from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
+
+    ap = ArgumentParser(prog="refertrack-eval", description="EVT-Bench SR / TR / CR per split on evt_track")
+    who = ap.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy-path", help="a pretrained LeRobot policy directory or hub id")
+    who.add_argument("--baseline", choices=sorted(BASELINES), help="a reference controller of sim/baselines.py")
     ap.add_argument("--splits", default="STT,DT,AT", help="comma-separated splits among STT, DT, AT")
     ap.add_argument("--image-size", type=int, default=384, help="camera side in pixels (the CPU setups use 128)")
     ap.add_argument("--n-episodes", type=int, default=100, help="episodes per split (the val suites hold 100)")
-    ap.add_argument("--batch-size", type=int, default=1, help="sub-envs of the vector env")
+    ap.add_argument("--batch-size", type=int, default=1, help="sub-envs of the vector env (policies only)")
     ap.add_argument("--device", default="cpu", help="torch device for the policy")
     ap.add_argument(
-        "--detector", default="gt", help="'gt', 'sim' (the noisy detector + ByteTrack of the data) or 'module:attr'"
+        "--detector",
+        default="sim",
+        help="'sim' (the noisy detector + ByteTrack the data was collected with; default), 'gt' (ground truth: "
+        "label tables 'gt detector') or 'module:attr'",
     )
     ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
     ap.add_argument("--episode-length", type=int, default=300, help="step cap (EVT-Bench: 300; lower for smoke runs)")
-    ap.add_argument("--method", default="policy", help="row label of the table")
+    ap.add_argument("--method", default=None, help="row label of the table (default: the baseline or 'policy')")
     ap.add_argument("--output", type=Path, default=None, help="write the per-episode final infos here (JSON)")
     ap.add_argument("--videos-dir", type=Path, default=None, help="write up to --max-videos mp4s per split here")
     ap.add_argument("--max-videos", type=int, default=2, help="videos per split when --videos-dir is given")
     args = ap.parse_args(argv)
-    splits = [s.strip() for s in args.splits.split(",") if s.strip()]
-    bad = [s for s in splits if s not in SPLITS]
-    if bad or not splits:
-        raise SystemExit(f"unknown splits {bad or args.splits!r}; expected a comma-separated subset of {SPLITS}")
-    res = eval_lerobot_policy(
-        args.policy_path,
-        splits,
-        args.image_size,
-        args.n_episodes,
-        args.batch_size,
-        args.device,
-        detector=args.detector,
-        phrasing=args.phrasing,
-        videos_dir=args.videos_dir,
-        max_videos=args.max_videos,
-        episode_length=args.episode_length,
-    )
+    args.splits = [s.strip() for s in args.splits.split(",") if s.strip()]
+    bad = [s for s in args.splits if s not in SPLITS]
+    if bad or not args.splits:
+        ap.error(f"--splits: unknown splits {bad or args.splits!r}; expected a comma-separated subset of {SPLITS}")
+    for name, low in (("image_size", MIN_IMAGE_SIZE), ("n_episodes", 1), ("batch_size", 1), ("episode_length", 1)):
+        if getattr(args, name) < low:
+            ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
+    if args.max_videos < 0:
+        ap.error(f"--max-videos must be >= 0, got {args.max_videos}")
+    if args.detector not in ("gt", "sim") and ":" not in args.detector:
+        ap.error(f"--detector: unknown {args.detector!r}; expected 'sim', 'gt' or 'module:attr'")
+    if args.method is None:
+        args.method = args.baseline or "policy"
+    if args.detector == "gt":
+        args.method += " (gt detector)"
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.baseline:
+        from lerobot_refertrack.sim.baselines import run_baseline
+
+        res = {
+            s: run_baseline(
+                args.baseline, s, args.n_episodes, args.image_size, args.detector, episode_length=args.episode_length
+            )
+            for s in args.splits
+        }
+    else:
+        res = eval_lerobot_policy(
+            args.policy_path,
+            args.splits,
+            args.image_size,
+            args.n_episodes,
+            args.batch_size,
+            args.device,
+            detector=args.detector,
+            phrasing=args.phrasing,
+            videos_dir=args.videos_dir,
+            max_videos=args.max_videos,
+            episode_length=args.episode_length,
+        )
     print(format_table({s: r for s, (r, _) in res.items()}, method=args.method))
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -66,18 +66,39 @@ PART_TYPES: dict[str, str] = {
 
 @dataclass(frozen=True)
 class HumanConfig:
+    """How people look and walk. EVT-Bench's motion (``../shared/docs/REFERTRACK.md``, "How people move"): the
+    target walks its route whatever the robot does, its speed redrawn every step; distractors walk only near the
+    action; nobody avoids the robot. The differences we keep on purpose are fields named below."""
+
     radius_m: float = 0.25  # collision disc of a person
-    speed_mps: tuple[float, float] = (0.7, 1.1)  # walking speed range
+    speed_mps: tuple[float, float] = (0.7, 1.1)  # nominal walking speed range
+    target_speed_factor: tuple[float, float] = (1 / 3, 1.2)  # the target's speed, redrawn every step, x nominal
+    distractor_speed_factor: tuple[float, float] = (0.5, 1.0)  # a distractor's speed, redrawn every step, x nominal
+    distractor_active_m: float = 5.0  # distractors walk only within this of the robot or the target (0: always)
+    instant_turn_deg: float = 30.0  # a heading change up to this happens at once; larger ones turn in place ...
+    turn_in_place_dps: float = 140.0  # ... at this rate (deg/s; EVT-Bench: about 14 deg per 10 Hz step)
     stride_m: float = 1.3  # one full gait cycle per this distance (scaled by height)
     leg_swing_rad: float = 0.45  # hip swing amplitude
     arm_swing_rad: float = 0.35  # shoulder swing amplitude
+    # Ours, on purpose: route pauses (EVT-Bench's target walks without pausing). A follower must also stop when the
+    # target stops; 0 pauses everywhere gives EVT-Bench's motion.
     pause_count: tuple[int, int] = (0, 2)  # pauses per route, inclusive range
     pause_steps: tuple[int, int] = (10, 30)  # steps per pause, inclusive range
-    stop_near_robot_m: float = 2.0  # a person stops walking while the robot is within this distance
-    turn_rate_rps: float = 4.0  # the heading follows the path at most this fast (rad/s)
+    # People steer clear of other people (never of the robot): here they wait instead of steering.
     yield_distance_m: float = 0.8  # a person waits for someone closer than this ahead of it ...
     yield_half_angle_deg: float = 60.0  # ... within this half-angle of its heading
     max_yield_steps: int = 20  # ... but walks on (through) after waiting this long, so nobody is stuck
+
+    def __post_init__(self) -> None:
+        for name in ("target_speed_factor", "distractor_speed_factor", "speed_mps"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"HumanConfig.{name} must be (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
+        if self.distractor_active_m < 0 or self.instant_turn_deg < 0 or self.turn_in_place_dps <= 0:
+            raise ValueError(
+                "HumanConfig: distractor_active_m and instant_turn_deg must be >= 0 and turn_in_place_dps > 0, got "
+                f"{self.distractor_active_m}, {self.instant_turn_deg}, {self.turn_in_place_dps}"
+            )
 
 
 @dataclass(frozen=True)
@@ -188,12 +209,13 @@ def point_at(route: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
 
 @dataclass
 class Human:
-    """One walking person: route following, pauses, stopping near the robot and the gait phase."""
+    """One walking person: its route walked segment by segment (sharp corners turned in place), pauses, yielding to
+    other people, and the gait phase. It never waits for, nor steers around, the robot."""
 
     id: int
     attributes: dict[str, str]
     route: np.ndarray  # (N, 2) world waypoints
-    speed: float  # m/s
+    speed: float  # nominal speed, m/s
     pauses: list[tuple[float, int]]  # (arc length, steps) pauses along the route
     is_target: bool
     geometry: BodyGeometry
@@ -202,18 +224,26 @@ class Human:
     phase: float = 0.0  # gait phase, radians
     pause_left: int = 0  # steps left in the current pause
     next_pause: int = 0  # index into pauses
-    status: str = "walking"
+    status: str = "walking"  # walking, turning (in place), paused (route pause or yielding), waiting, finished
     finished_steps: int | None = None  # steps since the route end, None before
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     yaw: float = 0.0
     yield_steps: int = 0  # consecutive steps spent waiting for another person
 
     def __post_init__(self) -> None:
-        self.route = np.asarray(self.route, dtype=np.float64)
-        if self.route.ndim != 2 or self.route.shape[1] != 2 or len(self.route) < 2:
-            raise ValueError(f"route must be (N>=2, 2) world points, got shape {self.route.shape}")
-        self.cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(self.route, axis=0).T))])
-        self.yaw = self._path_heading()
+        route = np.asarray(self.route, dtype=np.float64)
+        if route.ndim != 2 or route.shape[1] != 2 or len(route) < 2:
+            raise ValueError(f"route must be (N>=2, 2) world points, got shape {route.shape}")
+        keep = np.concatenate([[True], np.hypot(*np.diff(route, axis=0).T) > 1e-6])  # no zero-length segments
+        self.route = route[keep]
+        if len(self.route) < 2:
+            raise ValueError("route must span a positive length, got all points equal")
+        seg = np.diff(self.route, axis=0)  # (N-1, 2)
+        self.cum = np.concatenate([[0.0], np.cumsum(np.hypot(*seg.T))])  # (N,)
+        self.seg_yaw = np.arctan2(seg[:, 1], seg[:, 0])  # (N-1,) heading of each segment
+        turn = np.abs(wrap_angle(np.diff(self.seg_yaw)))  # (N-2,) heading change at inner vertices 1..N-2
+        self.sharp = np.concatenate([[False], turn > np.deg2rad(self.cfg.instant_turn_deg), [False]])  # (N,)
+        self.yaw = float(self.seg_yaw[0])
 
     @property
     def length(self) -> float:
@@ -223,12 +253,9 @@ class Human:
     def position(self) -> np.ndarray:
         return point_at(self.route, self.cum, self.s)
 
-    def _path_heading(self) -> float:
-        a = point_at(self.route, self.cum, self.s)
-        b = point_at(self.route, self.cum, self.s + 0.4)
-        if np.hypot(*(b - a)) < 1e-6:
-            return self.yaw
-        return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+    def _segment(self) -> int:
+        """The index of the segment being walked (at a vertex: the one that starts there)."""
+        return int(np.clip(np.searchsorted(self.cum, self.s, side="right") - 1, 0, len(self.route) - 2))
 
     def remaining_route(self) -> np.ndarray:
         i = int(np.searchsorted(self.cum, self.s, side="right"))
@@ -249,44 +276,66 @@ class Human:
                     return True
         return False
 
-    def step(self, dt: float, robot_xy: np.ndarray, blocked: bool = False) -> None:
-        """Advances one step: finished > paused (route pause, robot near, yielding) > walking.
+    def step(self, dt: float, speed: float, active: bool = True, blocked: bool = False) -> None:
+        """Advances one step at ``speed`` m/s: finished > route pause > waiting (``active`` False) > yielding >
+        turning in place > walking.
 
-        ``blocked`` (from ``blocked_ahead``) makes the person wait, for at most ``max_yield_steps`` in a row.
+        ``blocked`` (from ``blocked_ahead``) makes the person wait, for at most ``max_yield_steps`` in a row. A walk
+        stops at a sharp corner (a heading change above ``instant_turn_deg``), where the next steps turn in place.
         """
         before = self.position
         self.yield_steps = self.yield_steps + 1 if blocked else 0
         yield_now = blocked and self.yield_steps <= self.cfg.max_yield_steps
+        moved = 0.0
         if self.s >= self.length - 1e-9:
             self.status = "finished"
             self.finished_steps = 0 if self.finished_steps is None else self.finished_steps + 1
         elif self.pause_left > 0:
             self.pause_left -= 1
             self.status = "paused"
-        elif np.hypot(*(before - robot_xy)) < self.cfg.stop_near_robot_m or yield_now:
+        elif not active:
+            self.status = "waiting"
+        elif yield_now:
             self.status = "paused"
         else:
-            self.status = "walking"
-            ds = self.speed * dt
-            if self.next_pause < len(self.pauses) and self.s + ds >= self.pauses[self.next_pause][0]:
-                ds = max(0.0, self.pauses[self.next_pause][0] - self.s)
-                self.pause_left = self.pauses[self.next_pause][1]
-                self.next_pause += 1
-            self.s = min(self.s + ds, self.length)
-            self.phase += 2 * np.pi * ds / (self.cfg.stride_m * self.geometry.height / 1.72)
-            if self.s >= self.length - 1e-9:
-                self.finished_steps = 0
-                self.status = "finished"
+            i = self._segment()
+            err = float(wrap_angle(self.seg_yaw[i] - self.yaw))
+            if abs(err) > np.deg2rad(self.cfg.instant_turn_deg) + 1e-9:
+                self.status = "turning"
+                turn = np.deg2rad(self.cfg.turn_in_place_dps) * dt
+                self.yaw = float(wrap_angle(self.yaw + np.clip(err, -turn, turn)))
+            else:
+                self.status = "walking"
+                self.yaw = float(self.seg_yaw[i])
+                ds = max(float(speed), 0.0) * dt
+                j = i + 1  # the first sharp vertex within reach ends this step's walk there
+                while j < len(self.route) - 1 and self.cum[j] < self.s + ds:
+                    if self.sharp[j] and self.cum[j] > self.s + 1e-9:
+                        ds = self.cum[j] - self.s
+                        break
+                    j += 1
+                if self.next_pause < len(self.pauses) and self.s + ds >= self.pauses[self.next_pause][0]:
+                    ds = max(0.0, self.pauses[self.next_pause][0] - self.s)
+                    self.pause_left = self.pauses[self.next_pause][1]
+                    self.next_pause += 1
+                self.s = min(self.s + ds, self.length)
+                moved = ds
+                self.yaw = float(self.seg_yaw[self._segment()]) if not self.sharp[self._vertex_at_s()] else self.yaw
+                self.phase += 2 * np.pi * ds / (self.cfg.stride_m * self.geometry.height / 1.72)
+                if self.s >= self.length - 1e-9:
+                    self.finished_steps = 0
+                    self.status = "finished"
         after = self.position
         self.velocity = (after - before) / dt
-        target_yaw = self._path_heading()
-        err = wrap_angle(target_yaw - self.yaw)
-        max_turn = self.cfg.turn_rate_rps * dt
-        self.yaw = float(wrap_angle(self.yaw + np.clip(err, -max_turn, max_turn)))
-        if self.status != "walking":  # the limbs settle back to standing
+        if moved <= 0.0:  # the limbs settle back to standing
             rest = np.round(self.phase / np.pi) * np.pi
             gap = rest - self.phase
             self.phase = float(rest if abs(gap) < 0.3 else self.phase + 0.3 * np.sign(gap))
+
+    def _vertex_at_s(self) -> int:
+        """The route vertex the person stands on, or 0 (never sharp) when between vertices."""
+        j = int(np.searchsorted(self.cum, self.s - 1e-9))
+        return j if j < len(self.cum) and abs(self.cum[j] - self.s) < 1e-9 else 0
 
     def joint_angles(self) -> np.ndarray:
         """(4,) hinge angles for LIMBS: the legs and arms swing in opposition."""

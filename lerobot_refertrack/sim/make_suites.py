@@ -6,12 +6,12 @@ caught by the tests instead of silently changing the benchmark. Bump ``episodes.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 from tqdm import tqdm
 
+from lerobot_refertrack.cli import ArgumentParser
 from lerobot_refertrack.sim.episodes import SPLITS, SUITE_VERSION, sample_episode, suite_seed
 from lerobot_refertrack.sim.scene import path_length
 
@@ -36,11 +36,13 @@ def suite_entries(split: str, n: int) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = ArgumentParser(description=__doc__)
     ap.add_argument("--n", type=int, default=100, help="episodes per split")
     ap.add_argument("--name", default="val", help="suite name")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "suites")
     args = ap.parse_args(argv)
+    if args.n < 1:
+        ap.error(f"--n must be >= 1, got {args.n}")
     for split in SPLITS:
         doc = {"version": SUITE_VERSION, "name": args.name, "split": split, "episodes": suite_entries(split, args.n)}
         path = args.out / f"{args.name}_{split}.json"

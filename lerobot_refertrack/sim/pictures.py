@@ -9,12 +9,12 @@ Writes, as PNG:
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from lerobot_refertrack.cli import ArgumentParser
 from lerobot_refertrack.sim.env import EvtTrackEnv
 from lerobot_refertrack.sim.humans import HAIR_COLORS, SKIN_TONES, body_geometry
 from lerobot_refertrack.sim.scene import Scene, rasterize, wrap_angle
@@ -107,10 +107,12 @@ def lineup(size: int) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs/img"), help="output folder")
     ap.add_argument("--steps", type=int, default=60, help="search this many steps for a frame with many people")
     args = ap.parse_args(argv)
+    if args.steps < 1:
+        ap.error(f"--steps must be >= 1, got {args.steps}")
     args.out.mkdir(parents=True, exist_ok=True)
     for split, index in (("STT", 0), ("DT", 1), ("AT", 3)):
         t, text = split_frames(split, index, args.steps)

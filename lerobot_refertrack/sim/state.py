@@ -113,10 +113,11 @@ class HumanState:
     yaw: float  # radians, walking direction
     velocity: np.ndarray  # (2,) world-frame velocity this step, m/s
     is_target: bool
-    status: str  # "walking", "paused" (route pause or the robot within 2 m) or "finished"
+    status: str  # "walking", "turning" (in place), "paused" (route pause, yielding), "waiting" or "finished"
     remaining_route: np.ndarray  # (N, 2) world waypoints still ahead, the current position first
     attributes: dict  # attribute name -> value, as in schema.ATTRIBUTES
     radius: float  # collision radius, metres
+    max_speed: float  # m/s, the fastest it walks: its nominal speed times the top of its per-step speed factor
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,7 @@
 """The oracle on hand-made states (goal, backup, walls) and on a short simulated episode."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -25,6 +27,7 @@ def make_state(robot_xy, robot_yaw, target_xy, target_yaw=0.0, walking=False, wa
         remaining_route=np.asarray([target_xy], float),
         attributes={},
         radius=0.25,
+        max_speed=1.2 if walking else 0.0,
     )
     det = state_mod.Detections(
         np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), (64, 64)
@@ -61,7 +64,20 @@ def test_drives_towards_a_far_target_and_faces_it():
     ex = OracleExpert()
     for _ in range(5):
         cmd = ex.act(make_state([1.0, 3.0], 0.5, [4.5, 3.0]))
-    assert ex.last_info["mode"] == "follow" and cmd[0] > 0.3 and cmd[2] < 0  # forward, turning right to face it
+    assert ex.last_info["mode"] == "path" and cmd[0] > 0.3 and cmd[2] < 0  # forward, turning right to face it
+    assert cmd[1] == 0.0  # differential: no sideways command
+
+
+def test_pursues_a_target_in_view_and_backs_up_as_fast_as_it_comes():
+    ex = OracleExpert()
+    for _ in range(5):
+        cmd = ex.act(make_state([1.0, 3.0], 0.0, [3.0, 3.0]))
+    assert ex.last_info["mode"] == "pursue" and cmd[0] > 0.2 and cmd[1] == 0.0
+    ex.reset()
+    state = make_state([1.0, 3.0], 0.0, [2.3, 3.0], target_yaw=np.pi, walking=True)  # walks at the robot
+    for _ in range(12):
+        cmd = ex.act(state)
+    assert ex.last_info["mode"] == "backup" and cmd[0] < -0.8  # faster back than the 0.8 m/s it comes
 
 
 def test_goal_moves_around_a_wall_that_hides_the_target():
@@ -70,8 +86,22 @@ def test_goal_moves_around_a_wall_that_hides_the_target():
     ex.act(s)
     goal = ex.last_info["goal"]
     assert goal[0] > 2.5  # the point before the target on the path through a gap, not the hidden spot behind the wall
-    path_cells = s.grid.world_to_cell(ex._path)
+    path = ex.plan_to_target(s)
+    path_cells = s.grid.world_to_cell(path)
     assert not s.grid.occupied[path_cells[:, 0], path_cells[:, 1]].any()
+
+
+def test_predicted_positions_walk_the_remaining_route_at_top_speed():
+    from lerobot_refertrack.expert.oracle import predict_positions
+
+    s = make_state([1.0, 1.0], 0.0, [2.0, 3.0], walking=True)
+    tgt = replace(s.target, remaining_route=np.array([[2.0, 3.0], [3.0, 3.0], [3.0, 5.0]]))
+    future = predict_positions(tgt, 2.0, 0.1)  # 1.2 m/s for 2 s: 1 m east then 1.4 m north
+    assert future.shape == (21, 2)
+    np.testing.assert_allclose(future[0], [2.0, 3.0])
+    np.testing.assert_allclose(future[-1], [3.0, 4.4], atol=1e-9)
+    still = predict_positions(replace(tgt, status="finished"), 1.0, 0.1)
+    assert np.allclose(still, [2.0, 3.0])
 
 
 def test_follows_a_simulated_episode():

@@ -178,7 +178,8 @@ def test_episode_ends_when_lost():
     try:
         spin = lambda s: np.array([0.0, 0.0, 1.5], np.float32)  # noqa: E731  (the target leaves the view)
         term, _, info, steps = _run(env, spin, seed=4)
-        assert term and info["end_reason"] == "lost" and steps == 21 and info["sr"] == 0.0
+        assert term and info["end_reason"] == "lost" and steps >= 21 and info["sr"] == 0.0
+        assert info["lost_counter"] == 21  # 21 steps in a row beyond the lost distance without following
         assert 0.0 <= info["tr"] < 0.5
     finally:
         env.close()

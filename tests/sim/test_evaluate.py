@@ -62,13 +62,21 @@ def test_new_rollout_option_matches_lerobot():
     assert evaluate.NEW_ROLLOUT_OPTION == NEW_ROLLOUT_OPTION
 
 
-def test_unknown_split_is_refused():
+def test_unknown_split_is_refused(capsys):
     with pytest.raises(ValueError, match="unknown evt_track split"):
         EvtTrackEnvConfig(task="XT")
     with pytest.raises(ValueError, match="too small"):
         EvtTrackEnvConfig(task="DT", image_size=32)
-    with pytest.raises(SystemExit, match="unknown splits"):
+    with pytest.raises(SystemExit) as e:
         evaluate.main(["--policy-path", "x", "--splits", "STT,QQ"])
+    assert e.value.code == 2 and "unknown splits" in capsys.readouterr().err
+
+
+def test_evaluation_uses_the_sim_detector_unless_gt_is_asked():
+    assert EvtTrackEnvConfig().detector == "sim"
+    assert evaluate.parse_args(["--baseline", "zero"]).detector == "sim"
+    args = evaluate.parse_args(["--baseline", "zero", "--detector", "gt"])
+    assert args.detector == "gt" and "gt detector" in args.method
 
 
 def test_vector_env_final_info_carries_the_episode_metrics():

@@ -1,12 +1,10 @@
-"""Walking people: route following, pauses, stopping near the robot, yielding, the gait, and the body geometry."""
+"""Walking people: route following, turns in place, pauses, waiting, yielding, the gait, and the body geometry."""
 
 import numpy as np
 import pytest
 
 from lerobot_refertrack.schema import ATTRIBUTES
 from lerobot_refertrack.sim.humans import HEIGHT_M, Human, HumanConfig, body_geometry, sample_attributes
-
-FAR = np.array([100.0, 100.0])
 
 
 def _human(hid=0, route=((0.0, 0.0), (10.0, 0.0)), pauses=(), attrs=None):
@@ -15,29 +13,52 @@ def _human(hid=0, route=((0.0, 0.0), (10.0, 0.0)), pauses=(), attrs=None):
     return Human(hid, attrs, np.array(route), 1.0, list(pauses), hid == 0, geom, HumanConfig())
 
 
-def test_walks_its_route_at_its_speed_with_the_gait():
+def test_walks_its_route_at_the_speed_it_is_given_with_the_gait():
     h = _human()
     angles = []
     for _ in range(10):
-        h.step(0.1, FAR)
+        h.step(0.1, 1.0)
         angles.append(h.joint_angles())
     assert h.position == pytest.approx([1.0, 0.0]) and h.status == "walking"
     assert np.abs(np.array(angles)).max() > 0.2  # the legs and arms swing
     assert h.velocity == pytest.approx([1.0, 0.0])
+    h.step(0.1, 0.4)  # the speed is whatever the env draws this step
+    assert h.position == pytest.approx([1.04, 0.0])
 
 
-def test_pauses_and_stops_near_the_robot_and_finishes():
+def test_pauses_waits_when_inactive_and_finishes():
     h = _human(pauses=[(0.5, 3)])
     for _ in range(6):  # the 5th step reaches the pause point, the 6th is the first paused one
-        h.step(0.1, FAR)
+        h.step(0.1, 1.0)
     assert h.position[0] == pytest.approx(0.5) and h.status == "paused"
+    for _ in range(3):
+        h.step(0.1, 1.0)
     s = h.s
     for _ in range(5):
-        h.step(0.1, h.position + np.array([1.5, 0.0]))  # the robot within 2 m: no walking
-    assert h.s == s
+        h.step(0.1, 1.0, active=False)  # a distractor far from the robot and the target stands and waits
+    assert h.s == s and h.status == "waiting"
     for _ in range(200):
-        h.step(0.1, FAR)
+        h.step(0.1, 1.0)
     assert h.status == "finished" and h.finished_steps is not None and h.finished_steps > 0
+
+
+def test_sharp_corners_turn_in_place_and_small_ones_do_not():
+    cfg = HumanConfig()
+    h = _human(route=((0.0, 0.0), (1.0, 0.0), (1.0, 2.0)))  # a 90 degree corner at (1, 0)
+    for _ in range(10):
+        h.step(0.1, 1.0)
+    assert h.position == pytest.approx([1.0, 0.0]) and h.yaw == pytest.approx(0.0)  # stopped at the corner
+    turning = 0
+    while h.status != "walking" or turning == 0:
+        h.step(0.1, 1.0)
+        turning += h.status == "turning"
+        assert h.position[0] == pytest.approx(1.0)
+    steps_needed = np.ceil((90 - cfg.instant_turn_deg) / (cfg.turn_in_place_dps * 0.1))
+    assert turning == steps_needed and h.yaw == pytest.approx(np.pi / 2)
+    g = _human(route=((0.0, 0.0), (1.0, 0.0), (2.0, 0.3)))  # about 17 degrees: walked through at once
+    for _ in range(15):
+        g.step(0.1, 1.0)
+        assert g.status == "walking"
 
 
 def test_yields_to_someone_standing_ahead_but_not_forever():
@@ -47,7 +68,7 @@ def test_yields_to_someone_standing_ahead_but_not_forever():
     waited = 0
     for _ in range(40):
         s0 = b.s
-        b.step(0.1, FAR, blocked=b.blocked_ahead([a, b]))
+        b.step(0.1, 1.0, blocked=b.blocked_ahead([a, b]))
         waited += b.s == s0
     assert waited == HumanConfig().max_yield_steps
     assert b.s > 1.4  # walked on after waiting

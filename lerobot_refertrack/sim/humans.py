@@ -283,6 +283,9 @@ class Human:
         ``blocked`` (from ``blocked_ahead``) makes the person wait, for at most ``max_yield_steps`` in a row. A walk
         stops at a sharp corner (a heading change above ``instant_turn_deg``), where the next steps turn in place.
         """
+        j = int(np.argmin(np.abs(self.cum - self.s)))
+        if abs(self.cum[j] - self.s) < 1e-6:  # on a vertex up to rounding: exactly on it (a sharp corner is turned)
+            self.s = float(self.cum[j])
         before = self.position
         self.yield_steps = self.yield_steps + 1 if blocked else 0
         yield_now = blocked and self.yield_steps <= self.cfg.max_yield_steps

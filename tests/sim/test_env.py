@@ -13,6 +13,47 @@ def test_check_env_passes(make_env):
     check_env(env.unwrapped, skip_render_check=False)
 
 
+@pytest.mark.parametrize("split", ["STT", "DT", "AT"])
+def test_check_env_passes_on_every_val_suite(make_env, split):
+    """reset(seed=123) then reset() is deterministic with a suite too (the cursor follows the last seed)."""
+    env = make_env(split, suite="val")
+    check_env(env.unwrapped, skip_render_check=True)
+    env.reset(seed=7)
+    env.reset()
+    from lerobot_refertrack.sim.episodes import load_suite
+
+    assert env.unwrapped.episode.seed == load_suite(split)["episodes"][8]["seed"]
+
+
+def test_the_target_walks_on_with_the_robot_close_and_far_distractors_wait(make_env):
+    env = make_env("DT", suite="val")
+    env.reset(seed=1)
+    u = env.unwrapped
+    start = u.humans[0].position.copy()
+    far0 = {h.id: h.position.copy() for h in u.humans[1:]}
+    for _ in range(15):  # the robot stands still, 1.6-2.6 m behind: the target walks away regardless
+        env.step(np.zeros(3, np.float32))
+    assert np.hypot(*(u.humans[0].position - start)) > 0.5
+    radius = u.cfg.humans.distractor_active_m
+    for h in u.humans[1:]:
+        near = min(np.hypot(*(h.position - u.robot_xy)), np.hypot(*(h.position - u.humans[0].position)))
+        if near > radius + 1.0 and h.status == "waiting":
+            assert np.allclose(h.position, far0[h.id])  # far from the action: it stood and waited
+
+
+def test_the_robot_backs_up_as_fast_as_it_drives_forward(make_env):
+    env = make_env("STT", suite=None)
+    env.reset(seed=0)
+    s = env.unwrapped.sim_state()
+    assert s.limits.min_vx == -s.limits.max_velocity[0]
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.array([-1.5, 0.0, 0.0], np.float32))
+    robot = env.unwrapped.sim_state().robot
+    assert info["action_clipped"] == 0 and robot.command[0] == pytest.approx(-1.5)
+    if not info["blocked"]:  # three steps of the acceleration limit: -0.2, -0.4, -0.6 m/s
+        assert robot.velocity[0] == pytest.approx(-3 * env.unwrapped.cfg.max_acc[0] * env.unwrapped.cfg.dt)
+
+
 def test_seeded_reset_gives_the_same_frames(make_env):
     env = make_env("DT", suite=None)
     frames = []

@@ -1,14 +1,16 @@
-"""The oracle expert: follows the target from the simulator state alone (no pixels), as the paper's expert does.
+"""The oracle expert: follows the target from the simulator state alone (no pixels), with differential commands
+``(vx, 0, wz)`` as the paper's expert (``OracleConfig.holonomic`` adds ``vy``).
 
 Each step:
-1. goal: a point ``follow_distance`` behind the target (behind its walking direction when the robot is behind it,
-   otherwise on the line from the target to the robot, so the robot never has to pass the target);
-2. A* on the occupancy grid inflated by the robot radius (other people and the target itself as round obstacles)
-   from the robot to that goal, densified;
-3. a lookahead point on the path; on a large turn, the path point at the corner instead;
-4. back up when the target is closer than ``backup_distance``;
-5. a PD law on the remaining path length and the heading (facing the target: the camera must keep it in view), the
-   target's velocity as feed-forward, then acceleration smoothing within the robot's limits.
+1. pursuit: with the target within ``pursuit_range``, in view past walls and people and a free straight line to it,
+   face it and hold ``follow_distance`` along the line (PD, the target's radial speed as feed-forward);
+2. otherwise the shortest path to the target (A* on the grid inflated by the robot radius, distractors as discs), its
+   goal the point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the
+   corner on a large turn), the heading along the path leaning towards a target in line of sight;
+3. back up, facing the target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining
+   route walked at its top speed (``predict_positions``), at its closing speed and more;
+4. a wall contact (forward commanded, no motion) backs the robot out for a few steps; acceleration smoothing within
+   the robot's limits.
 
 Usage::
 
@@ -47,11 +49,9 @@ class OracleConfig:
     inflation_margin: float = 0.15  # m added to the robot radius when inflating (slack for the sim's half-cell test)
     human_clearance: float = 0.15  # m added to a distractor's radius + robot radius to block it in the plan
     view_clearance: float = 0.1  # m added to a person's radius when testing whether it hides the target
-    target_clearance: float = 0.75  # m around the target's centre blocked in the plan (collision is 0.5 m)
     path_spacing: float = 0.1  # m between densified path points
     lookahead: float = 0.7  # m along the path to the chased point
     max_turn: float = 0.7  # rad: a bend sharper than this within the lookahead makes the corner the chased point
-    replan_every: int = 1  # steps between A* replans (1: every step)
     max_expansions: int = 60_000  # A* node budget per plan; beyond it the robot heads straight for the goal
     kp_lin: float = 1.5  # 1/s: speed per metre of remaining path
     kd_lin: float = 0.1  # s: damping on the change of remaining path length
@@ -69,19 +69,6 @@ class OracleConfig:
             raise ValueError(
                 f"backup_distance ({self.backup_distance}) must be < follow_distance ({self.follow_distance})"
             )
-        if self.replan_every < 1:
-            raise ValueError(f"replan_every must be >= 1, got {self.replan_every}")
-
-
-def follow_goal(target_xy: np.ndarray, target_yaw: float, walking: bool, robot_xy: np.ndarray, distance: float):
-    """The point ``distance`` behind the target: behind its heading when walking away from the robot's side,
-    else on the target-to-robot line. Returns a world ``(2,)`` point."""
-    away = robot_xy - target_xy
-    n = float(np.hypot(*away))
-    line = away / n if n > 1e-6 else -np.array([math.cos(target_yaw), math.sin(target_yaw)])
-    back = -np.array([math.cos(target_yaw), math.sin(target_yaw)])
-    direction = back if walking and float(back @ line) > 0.0 else line
-    return target_xy + distance * direction
 
 
 def predict_positions(target, horizon_s: float, dt: float) -> np.ndarray:
@@ -128,8 +115,6 @@ class OracleExpert:
         self._static_blocked = None
         self._tight_key = None
         self._tight_blocked = None
-        self._path: np.ndarray | None = None
-        self._steps_since_plan = 0
         self._prev_lin_err: float | None = None
         self._prev_ang_err: float | None = None
         self._prev_cmd = np.zeros(3)
@@ -147,15 +132,12 @@ class OracleExpert:
             self._static_key = key
         return self._static_blocked
 
-    def _blocked(self, state, with_target: bool) -> np.ndarray:
-        """The planning grid: inflated static obstacles, distractors and (optionally) the target as discs."""
+    def _blocked(self, state) -> np.ndarray:
+        """The planning grid: inflated static obstacles and the distractors as discs (kept clear of, not walls)."""
         c = self.config
         others = [h for h in state.humans if not h.is_target]
         centres = [h.position for h in others]
         radii = [h.radius + state.robot_radius + c.human_clearance for h in others]
-        if with_target:
-            centres.append(state.target.position)
-            radii.append(c.target_clearance)
         return block_discs(self._static(state), state.grid, centres, radii)
 
     @staticmethod
@@ -209,37 +191,6 @@ class OracleExpert:
         radii = np.array([h.radius for h in others]) + self.config.view_clearance  # (P,)
         return not bool((geo.segment_point_distance(xy, tgt, centres) < radii).any())
 
-    def choose_goal(self, state, walking: bool) -> np.ndarray:
-        """The follow point: ``follow_goal`` when it is free and sees the target; otherwise, on the shortest path to the
-        target, the last point at least ``follow_distance`` from it that sees it (around the corner that hid it)."""
-        c, grid = self.config, state.grid
-        p = np.asarray(state.robot.position, dtype=np.float64)
-        tgt = np.asarray(state.target.position, dtype=np.float64)
-        goal = follow_goal(tgt, float(state.target.yaw), walking, p, c.follow_distance)
-        blocked = self._blocked(state, with_target=False)
-        cell = grid.world_to_cell(goal)
-        free = bool(grid.in_bounds(cell)) and not blocked[cell[0], cell[1]]
-        if free and self._sees(state, goal):
-            return goal
-        rows, cols = blocked.shape
-        start = grid.world_to_cell(p)
-        start = (min(max(int(start[0]), 0), rows - 1), min(max(int(start[1]), 0), cols - 1))
-        end = geo.nearest_free_cell(blocked, tuple(int(v) for v in grid.world_to_cell(tgt)))
-        start = self._leave_margin(blocked, start)
-        cells = None if end is None else geo.astar(blocked, start, end, c.max_expansions)
-        if cells is None or len(cells) < 2:
-            return goal
-        path = grid.cell_to_world(cells)
-        path[-1] = tgt
-        dense = geo.densify(path, c.path_spacing)
-        # walking back from the target: the first path point at least follow_distance away (straight line) that sees
-        # the target; the point follow_distance of path before it when none does
-        far = np.hypot(dense[:, 0] - tgt[0], dense[:, 1] - tgt[1]) >= c.follow_distance
-        for i in np.flatnonzero(far)[::-1]:
-            if self._sees(state, dense[i]):
-                return dense[i]
-        return dense[geo.point_at_distance_from_end(dense, c.follow_distance)]
-
     def view_index(self, state, path: np.ndarray) -> int:
         """The goal on a path that ends at the target: walking back from the target, the first point at least
         ``follow_distance`` from it (straight) that sees it past walls and people; the point ``follow_distance`` of
@@ -256,7 +207,7 @@ class OracleExpert:
         not block the robot, but it keeps clear of them), ending exactly on the target; the straight line when A*
         finds none."""
         c, grid = self.config, state.grid
-        blocked = self._blocked(state, with_target=False)
+        blocked = self._blocked(state)
         rows, cols = blocked.shape
         start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
         start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
@@ -272,27 +223,6 @@ class OracleExpert:
         else:
             pts = grid.cell_to_world(cells)
             pts[0], pts[-1] = state.robot.position, tgt
-        return geo.densify(pts, c.path_spacing)
-
-    def plan(self, state, goal_xy: np.ndarray) -> np.ndarray:
-        """A densified world path ``(M, 2)`` from the robot to the free cell nearest ``goal_xy`` (straight line when
-        A* finds none)."""
-        c, grid = self.config, state.grid
-        blocked = self._blocked(state, with_target=True)
-        start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
-        rows, cols = blocked.shape
-        start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
-        start = self._leave_margin(blocked, start)
-        goal_cell = tuple(int(v) for v in grid.world_to_cell(goal_xy))
-        goal = geo.nearest_free_cell(blocked, goal_cell)
-        cells = None if goal is None else geo.astar(blocked, start, goal, c.max_expansions)
-        if cells is None:
-            pts = np.stack([state.robot.position, goal_xy])
-        else:
-            pts = grid.cell_to_world(cells)
-            pts[0] = state.robot.position
-            if len(pts) > 1 and goal == goal_cell:  # the goal itself is free: end exactly on it
-                pts[-1] = goal_xy
         return geo.densify(pts, c.path_spacing)
 
     def act(self, state) -> np.ndarray:

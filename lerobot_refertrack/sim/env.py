@@ -9,8 +9,9 @@ The instruction is ``env.task_description`` (also ``env.task``).
 
 Action: ``[vx, vy, wz]`` in m/s, m/s, rad/s, body frame, at 10 Hz. A non-finite action raises ``ValueError``; values
 beyond the limits are clipped (``info["action_clipped"]`` counts the clipped components this episode), and the
-measured velocity then follows the command under the acceleration limits. The robot does not enter walls, furniture
-or other people: a blocked move slides along one axis or stays (``info["blocked"]``).
+measured velocity then follows the command under the acceleration limits (backward as fast as forward). The robot
+does not enter walls or furniture (nor people, with ``SimConfig.robot_blocked_by_people``): a blocked move slides along
+one axis or stays (``info["blocked"]``). People move as ``sim/humans.py`` says: the target never waits for the robot.
 
 ``info`` every step: ``following``, ``collision`` (within 0.5 m of the target), ``distance``, ``target_visible_px``,
 ``lost_counter``, ``blocked``, ``action_clipped``, ``is_success`` (False until the end). On the last step it also

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert, follow_goal
+from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
 
 state_mod = pytest.importorskip("lerobot_refertrack.sim.state")
 
@@ -44,13 +44,6 @@ def make_state(robot_xy, robot_yaw, target_xy, target_yaw=0.0, walking=False, wa
         split="STT",
         instruction="follow",
     )
-
-
-def test_follow_goal_is_behind_a_walking_target_and_on_the_line_otherwise():
-    g = follow_goal(np.array([3.0, 3.0]), 0.0, True, np.array([1.0, 3.0]), 1.2)
-    np.testing.assert_allclose(g, [1.8, 3.0])
-    g = follow_goal(np.array([3.0, 3.0]), 0.0, True, np.array([5.0, 3.0]), 1.2)  # robot ahead of the target
-    np.testing.assert_allclose(g, [4.2, 3.0])
 
 
 def test_backs_up_when_the_target_is_too_close():

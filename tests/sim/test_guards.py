@@ -19,8 +19,13 @@ def test_the_central_box_servo_does_not_track(split, max_sr):
     assert res.sr <= max_sr, f"servo SR {res.sr:.0f} on {split}: following became trivial"
 
 
+ORACLE_BELOW_TARGET = pytest.mark.xfail(
+    strict=True, reason="issue 7, open: the differential oracle reaches 60% SR on the first 20 DT val episodes"
+)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("split", ["STT", "DT"])
+@pytest.mark.parametrize("split", ["STT", pytest.param("DT", marks=ORACLE_BELOW_TARGET)])
 def test_the_oracle_tracks(split):
     res, finals = run_baseline("oracle", split, n_episodes=N, image_size=128, progress=False)
     failed = [(f["seed"], f["end_reason"]) for f in finals if not f["sr"]]

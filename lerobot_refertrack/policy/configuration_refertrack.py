@@ -19,6 +19,7 @@ from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.perception.detector import check_detector_spec
 from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
 
 PRESETS = ("paper", "tiny")
@@ -175,6 +176,9 @@ class RefertrackConfig(PreTrainedConfig):
     scheduler_decay_steps: int | None = None  # cosine decay steps (the paper's 20K stage-2 steps) [paper: 20000]
     scheduler_decay_lr_ratio: float = 0.1  # final lr as a fraction of each group's peak
 
+    # --- deployment (ours) ---
+    detector: str = "none"  # catalog from pixels when absent: "none" (must arrive), "hog", "yolo", "yolo:<weights>"
+
     # --- inference (bench switches) ---
     use_kv_cache: bool = True  # pass 2 feeds only the 3 new tokens on pass 1's cache; False = full recompute
     recompute_history: bool = False  # True = re-encode all H frames each step (the naive baseline)
@@ -203,6 +207,7 @@ class RefertrackConfig(PreTrainedConfig):
         self._choice("refer_readout", REFER_READOUTS)
         self._choice("stage", STAGES)
         self._choice("model_dtype", DTYPES)
+        check_detector_spec(self.detector, "detector")
         for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -1,6 +1,7 @@
 """Pre/post processors of the refertrack policy.
 
-Pre:  rename_observations_processor -> to_batch_processor -> refertrack_catalog_processor
+Pre:  rename_observations_processor -> to_batch_processor [-> refertrack_detector_processor, when
+      config.detector != "none"; ``processor_detector.py``] -> refertrack_catalog_processor
       -> refertrack_instruction_processor -> device_processor -> normalizer_processor
 Post: unnormalizer_processor -> device_processor (cpu)
 
@@ -33,6 +34,7 @@ from lerobot.processor.normalize_processor import NormalizerProcessorStep
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
 from lerobot_refertrack.policy.modeling_refertrack import LANG_MASK_KEY, LANG_TOKENS_KEY
+from lerobot_refertrack.policy.processor_detector import detector_steps
 from lerobot_refertrack.policy.tokenizer import build_tokenizer, encode_instructions
 from lerobot_refertrack.policy.validation import check_catalog
 
@@ -170,6 +172,7 @@ def make_refertrack_pre_post_processors(
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,
+        *detector_steps(config),
         RefertrackCatalogProcessorStep(num_slots=config.num_slots),
         RefertrackInstructionProcessorStep(
             tokenizer_name=config.tokenizer_source,

@@ -1,0 +1,1 @@
+"""The deployment path: ``refertrack-serve`` (WebSocket inference server), its client, and pure pursuit."""

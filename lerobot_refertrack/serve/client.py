@@ -49,7 +49,8 @@ class RefertrackClient:
     def __init__(self, url: str, token: str = "", timeout_s: float = 30.0, max_size: int = 16 * 1024 * 1024) -> None:
         headers = {TOKEN_HEADER: token} if token else None
         try:
-            self.ws = connect(url, additional_headers=headers, open_timeout=timeout_s, max_size=max_size)
+            # entered as a context manager (closed in close()), as websockets >= 17.1 asks
+            self.ws = connect(url, additional_headers=headers, open_timeout=timeout_s, max_size=max_size).__enter__()
         except InvalidStatus as e:  # the server refused the handshake (wrong token): its body says why
             body = e.response.body.decode(errors="replace").strip()
             raise ServerError(f"http_{e.response.status_code}", body or str(e)) from None

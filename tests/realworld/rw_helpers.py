@@ -31,6 +31,7 @@ def strong_person_yolo(detector) -> None:
     for branch in head.cv3:
         branch[-1].bias.data[0] = 6.0
 
+
 # A small tiny-preset model (fast on a CPU); the real-world tests run it from pixels.
 SMALL = dict(
     history_len=4,

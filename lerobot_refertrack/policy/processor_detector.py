@@ -116,3 +116,32 @@ def detector_steps(config) -> list[RefertrackDetectorProcessorStep]:
     if config.detector == "none":
         return []
     return [RefertrackDetectorProcessorStep(detector=config.detector, num_slots=config.num_slots)]
+
+
+def use_pixel_detector(policy, preprocessor, detector: str, num_slots: int) -> RefertrackDetectorProcessorStep:
+    """Makes a loaded preprocessor build every catalog from pixels with ``detector`` (replacing an env's catalog).
+
+    For scoring a pixel detector in the simulator (``refertrack-eval --pixel-detector``), where the env emits its own
+    catalog. The step is replaced, or inserted before the catalog step. LeRobot's eval resets the policy at each
+    rollout but not the preprocessor, so ``policy.reset`` is chained to reset the step's trackers too.
+    """
+    from lerobot_refertrack.policy.processor_refertrack import RefertrackCatalogProcessorStep
+
+    step = RefertrackDetectorProcessorStep(detector=detector, num_slots=num_slots, replace_catalog=True)
+    steps = preprocessor.steps
+    old = [i for i, s in enumerate(steps) if isinstance(s, RefertrackDetectorProcessorStep)]
+    if old:
+        steps[old[0]] = step
+    else:
+        at = next((i for i, s in enumerate(steps) if isinstance(s, RefertrackCatalogProcessorStep)), None)
+        if at is None:
+            raise ValueError("the preprocessor has no refertrack_catalog_processor: is it a refertrack checkpoint's?")
+        steps.insert(at, step)
+    policy_reset = policy.reset
+
+    def reset() -> None:
+        policy_reset()
+        step.reset()
+
+    policy.reset = reset
+    return step

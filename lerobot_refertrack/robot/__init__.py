@@ -5,7 +5,7 @@ Importing this package registers both configs. LeRobot finds the device classes 
 """
 
 from lerobot_refertrack.robot.config_evt_track import EvtTrackOracleConfig, EvtTrackRobotConfig
-from lerobot_refertrack.robot.evt_track_robot import EvtTrackRobot
+from lerobot_refertrack.robot.evt_track_robot import EvtTrackRobot, episode_instruction
 from lerobot_refertrack.robot.oracle_teleop import EvtTrackOracle
 
-__all__ = ["EvtTrackOracle", "EvtTrackOracleConfig", "EvtTrackRobot", "EvtTrackRobotConfig"]
+__all__ = ["EvtTrackOracle", "EvtTrackOracleConfig", "EvtTrackRobot", "EvtTrackRobotConfig", "episode_instruction"]

@@ -148,3 +148,16 @@ class EvtTrackRobot(Robot):
         unregister_robot(self.config.link_id, self)
         self.env.close()
         self.env = None
+
+
+def episode_instruction(split: str, seed: int, suite: str | None = "val", phrasing: str = "train") -> str:
+    """The instruction of the episode ``evt_track_robot`` plays for ``seed`` (for LeRobot's --task / single_task)."""
+    from lerobot_refertrack.sim.episodes import EpisodeConfig, load_suite, sample_episode
+    from lerobot_refertrack.sim.humans import HumanConfig
+    from lerobot_refertrack.sim.scene import SceneConfig
+
+    ep_seed = int(seed)
+    if suite:
+        eps = load_suite(split, suite)["episodes"]
+        ep_seed = int(eps[ep_seed % len(eps)]["seed"])
+    return sample_episode(split, ep_seed, EpisodeConfig(), SceneConfig(), HumanConfig()).instructions[phrasing]

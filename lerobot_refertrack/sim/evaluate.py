@@ -66,6 +66,7 @@ def eval_lerobot_policy(
     videos_dir: Path | None = None,
     max_videos: int = 0,
     episode_length: int = 300,
+    pixel_detector: str = "none",
 ) -> dict[str, tuple[BenchResult, list[dict]]]:
     """Evaluates a pretrained LeRobot policy on each split's val suite through ``lerobot_eval.eval_policy``."""
     import torch
@@ -93,6 +94,10 @@ def eval_lerobot_policy(
                 pretrained_path=policy_path,
                 preprocessor_overrides={"device_processor": {"device": device}},
             )
+            if pixel_detector != "none":  # the catalog from pixels, as on a robot (policy/processor_detector.py)
+                from lerobot_refertrack.policy.processor_detector import use_pixel_detector
+
+                use_pixel_detector(policy, pre, pixel_detector, policy_cfg.num_slots)
             env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
             with torch.no_grad():
                 eval_policy(
@@ -125,6 +130,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--detector", default="gt", help="'gt', 'sim' (the noisy detector + ByteTrack of the data) or 'module:attr'"
     )
+    ap.add_argument(
+        "--pixel-detector",
+        default="none",
+        help="'hog' or 'yolo:<weights>': the policy's preprocessor builds the catalog from pixels (as on a robot) "
+        "instead of taking the env's",
+    )
     ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
     ap.add_argument("--episode-length", type=int, default=300, help="step cap (EVT-Bench: 300; lower for smoke runs)")
     ap.add_argument("--method", default="policy", help="row label of the table")
@@ -136,6 +147,13 @@ def main(argv: list[str] | None = None) -> None:
     bad = [s for s in splits if s not in SPLITS]
     if bad or not splits:
         raise SystemExit(f"unknown splits {bad or args.splits!r}; expected a comma-separated subset of {SPLITS}")
+    if args.pixel_detector != "none":
+        from lerobot_refertrack.perception.detector import check_detector_spec
+
+        try:
+            check_detector_spec(args.pixel_detector, "--pixel-detector")
+        except ValueError as e:
+            ap.error(str(e))
     res = eval_lerobot_policy(
         args.policy_path,
         splits,
@@ -148,6 +166,7 @@ def main(argv: list[str] | None = None) -> None:
         videos_dir=args.videos_dir,
         max_videos=args.max_videos,
         episode_length=args.episode_length,
+        pixel_detector=args.pixel_detector,
     )
     print(format_table({s: r for s, (r, _) in res.items()}, method=args.method))
     if args.output:

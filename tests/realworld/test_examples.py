@@ -1,4 +1,4 @@
-"""``examples/``: each script runs; driving the simulator over the server equals ``refertrack-eval`` on the same seeds."""
+"""``examples/``: each script runs; driving the sim over the server equals ``refertrack-eval`` on the same seeds."""
 
 from __future__ import annotations
 

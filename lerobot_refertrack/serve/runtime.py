@@ -39,8 +39,8 @@ class ImageLimits:
     max_side: int = 4096  # longest side accepted (px)
 
 
-def decode_image(data: bytes, limits: ImageLimits) -> np.ndarray:
-    """JPEG/PNG bytes -> (H, W, 3) uint8 RGB. The size is read from the header before anything is decoded."""
+def check_image_header(data: bytes, limits: ImageLimits) -> tuple[int, int, str]:
+    """(width, height, format) from the header alone (nothing decoded), or FrameError: not an image, too large."""
     try:
         with Image.open(io.BytesIO(data)) as im:
             w, h = im.size
@@ -54,6 +54,12 @@ def decode_image(data: bytes, limits: ImageLimits) -> np.ndarray:
             "image_too_large",
             f"image is {w}x{h}; the server accepts at most {limits.max_pixels} pixels and {limits.max_side} px a side",
         )
+    return w, h, fmt
+
+
+def decode_image(data: bytes, limits: ImageLimits) -> np.ndarray:
+    """JPEG/PNG bytes -> (H, W, 3) uint8 RGB. The size is checked from the header before anything is decoded."""
+    w, h, fmt = check_image_header(data, limits)
     bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise FrameError("bad_image", f"the {fmt} image ({w}x{h}) could not be decoded (truncated?)")
@@ -138,6 +144,7 @@ class Runtime:
         k = self.num_slots
         reply = {
             "step": session.handled,
+            "instruction": session.instruction,
             "memory_steps": int(session.memory.steps),
             "command": dict(zip(schema.ACTION_NAMES, action[0].tolist(), strict=True)),
             "waypoints": out["waypoints"][0].cpu().tolist(),  # (M, 3) x, y, theta in the body frame

@@ -25,7 +25,14 @@ from http import HTTPStatus
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
-from lerobot_refertrack.serve.runtime import FrameError, ImageLimits, Runtime, Session, decode_image
+from lerobot_refertrack.serve.runtime import (
+    FrameError,
+    ImageLimits,
+    Runtime,
+    Session,
+    check_image_header,
+    decode_image,
+)
 
 log = logging.getLogger("refertrack.serve")
 PROTOCOL_VERSION = 1
@@ -149,6 +156,10 @@ class Server:
             raw = base64.b64decode(data, validate=True)
         except (binascii.Error, ValueError):
             return await state.error("bad_image", '"image" is not valid base64', fid)
+        try:  # header only: a frame that is no image or too large never takes the pending slot of a good one
+            check_image_header(raw, self.limits)
+        except FrameError as e:
+            return await state.error(e.code, str(e), fid)
         if state.pending is not None:  # superseded before inference got to it
             state.session.dropped += 1
             self.totals["dropped"] += 1

@@ -3,6 +3,7 @@ VENV        ?= .venv
 PY          := $(VENV)/bin/python
 STAMP       := $(VENV)/.installed
 TRACKERS    ?= trackers==2.6.1
+ULTRALYTICS ?= ultralytics>=8.3,<9
 export HF_HUB_OFFLINE       := 1
 export YOLO_OFFLINE         := 1
 export YOLO_AUTOINSTALL     := false
@@ -49,7 +50,12 @@ $(STAMP): pyproject.toml
 	@# trackers (Apache-2.0 ByteTrack) asks for opencv-python 5.x, which clobbers lerobot's opencv-python-headless 4.x.
 	@# Its other requirements are in our own dependencies, so it is installed without its own.
 	$(PY) -m pip install -q --no-deps "$(TRACKERS)"
-	$(PY) -c "import cv2, trackers, lerobot_policy_refertrack; assert hasattr(cv2, 'HOGDescriptor'), cv2.__version__"
+	@# The YOLO11 detector (the 'yolo' extra; AGPL, never in the core install) is installed here so its tests run.
+	@# ultralytics too asks for opencv-python (5.x, without HOGDescriptor): installed without its own requirements,
+	@# its other ones as the extra lists them.
+	$(PY) -m pip install -q --no-deps "$(ULTRALYTICS)" "ultralytics-thop>=2.2.3"
+	$(PY) -m pip install -q "polars>=0.20"
+	$(PY) -c "import cv2, trackers, ultralytics, lerobot_policy_refertrack; assert hasattr(cv2, 'HOGDescriptor'), cv2.__version__"
 	@touch $(STAMP)
 
 test: $(STAMP)

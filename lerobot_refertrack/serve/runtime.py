@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -19,7 +20,7 @@ import torch
 from PIL import Image
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.perception.detector import PixelPersonDetector, check_detector_spec, make_detector
+from lerobot_refertrack.perception.detector import PixelPersonDetector, make_detector
 from lerobot_refertrack.perception.tracking import PersonTracker
 from lerobot_refertrack.policy.memory import StreamMemory
 from lerobot_refertrack.policy.processor_detector import RefertrackDetectorProcessorStep, detect_catalog
@@ -87,6 +88,15 @@ class Runtime:
         from lerobot_refertrack.policy import RefertrackConfig, RefertrackPolicy
 
         self.policy_path, self.device = policy_path, device
+        local = Path(policy_path)
+        if (local.is_absolute() or policy_path.startswith(".") or local.exists()) and not (
+            local / "config.json"
+        ).is_file():
+            raise FileNotFoundError(
+                f"--policy.path {policy_path}: no config.json there; expected a checkpoint's pretrained_model directory"
+            )
+        if detector != "checkpoint" and (detector == "none" or detector.partition(":")[0] not in ("hog", "yolo")):
+            raise ValueError(f"--detector must be 'checkpoint', 'hog', 'yolo' or 'yolo:<weights>', got {detector!r}")
         cfg = RefertrackConfig.from_pretrained(policy_path)
         cfg.device = device
         self.policy = RefertrackPolicy.from_pretrained(policy_path, config=cfg).to(device).eval()
@@ -105,9 +115,6 @@ class Runtime:
                 )
             self.detector_spec, self.detector = step.detector, step._detector  # the checkpoint's, loaded once
         else:
-            check_detector_spec(detector, "--detector")
-            if detector == "none":
-                raise ValueError("--detector must name a pixel detector (hog, yolo, yolo:<weights>), got 'none'")
             self.detector_spec = detector
             self.detector: PixelPersonDetector = make_detector(detector)
         self.num_slots = self.config.num_slots

@@ -159,3 +159,18 @@ def test_a_disconnect_mid_frame_harms_no_one(server):
     time.sleep(0.5)
     after = json.loads(urllib.request.urlopen(server.url.replace("ws://", "http://") + "/health").read())
     assert after["status"] == "ok" and after["sessions"] <= before["sessions"]
+
+
+def test_cli_errors_name_the_value(tmp_path, capsys):
+    from lerobot_refertrack.serve.server import main
+
+    with pytest.raises(SystemExit, match="no config.json there"):
+        main(["--policy.path", str(tmp_path / "missing")])
+    with pytest.raises(SystemExit) as info:
+        main(["--policy.path", str(tmp_path), "--port", "70000"])
+    assert info.value.code == 2 and "--port must be in [0, 65535], got 70000" in capsys.readouterr().err
+    ckpt = small_checkpoint(tmp_path / "ckpt", detector="none")
+    with pytest.raises(SystemExit, match="has no detector step"):
+        main(["--policy.path", str(ckpt)])
+    with pytest.raises(SystemExit, match="--detector must be 'checkpoint', 'hog'"):
+        main(["--policy.path", str(ckpt), "--detector", "ssd"])

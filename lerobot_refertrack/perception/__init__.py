@@ -1,1 +1,2 @@
-"""Perception: person detections turned into the indexed candidate catalog the policy refers over."""
+"""Perception: person detectors (HOG, YOLO11, the simulator's model) with ByteTrack, and the indexed candidate catalog
+the policy refers over."""

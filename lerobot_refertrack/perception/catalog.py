@@ -1,8 +1,7 @@
 """The candidate catalog: the top-K person boxes of one frame, normalized, padded to a fixed K.
 
-Pure numpy. Used by the simulator's detector model, the data collector and the tests (and meant for the real-robot
-server, not built yet), so that every path builds the catalog the same way. Slot ``K`` (one past the last row) is the
-virtual ``<NO_EXIST>``.
+Pure numpy. Used by the simulator, the data collector, the preprocessor's detector step and the WebSocket server, so
+that every path builds the catalog the same way. Slot ``K`` (one past the last row) is the virtual ``<NO_EXIST>``.
 """
 
 from __future__ import annotations

@@ -146,3 +146,12 @@ def test_lerobot_rollout_runs_a_checkpoint_from_pixels(tmp_path):
     assert "Rollout finished" in res.stderr + res.stdout
     lines = [json.loads(x) for x in metrics.read_text().splitlines()]
     assert lines and lines[0]["steps"] >= 1 and "tr" in lines[0]
+
+
+def test_the_distribution_registers_robot_and_teleoperator():
+    import lerobot_policy_refertrack  # noqa: F401  (what LeRobot's plugin discovery imports)
+    from lerobot.robots.config import RobotConfig
+    from lerobot.teleoperators.config import TeleoperatorConfig
+
+    assert "evt_track_robot" in RobotConfig.get_known_choices()
+    assert "evt_track_oracle" in TeleoperatorConfig.get_known_choices()

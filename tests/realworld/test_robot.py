@@ -149,9 +149,10 @@ def test_lerobot_rollout_runs_a_checkpoint_from_pixels(tmp_path):
 
 
 def test_the_distribution_registers_robot_and_teleoperator():
-    import lerobot_policy_refertrack  # noqa: F401  (what LeRobot's plugin discovery imports)
     from lerobot.robots.config import RobotConfig
     from lerobot.teleoperators.config import TeleoperatorConfig
+
+    import lerobot_policy_refertrack  # noqa: F401  (what LeRobot's plugin discovery imports)
 
     assert "evt_track_robot" in RobotConfig.get_known_choices()
     assert "evt_track_oracle" in TeleoperatorConfig.get_known_choices()

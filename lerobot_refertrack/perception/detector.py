@@ -22,8 +22,8 @@ import numpy as np
 
 from lerobot_refertrack.perception.tracking import ByteTrackConfig, PersonTracker
 
-DETECTOR_NAMES = ("hog", "yolo", "sim")
-PIXEL_DETECTORS = ("hog", "yolo")  # "yolo" or "yolo:<weights path or name>"
+DETECTOR_NAMES = ("hog", "yolo", "yolo_evt", "sim")
+PIXEL_DETECTORS = ("hog", "yolo", "yolo_evt")  # "yolo" or "yolo:<weights path or name>[@imgsz]"
 
 
 @dataclass(frozen=True)
@@ -121,12 +121,14 @@ def check_detector_spec(spec: str, field: str = "detector") -> str:
         return spec
     hint = " ('sim' models the simulator's ground truth and cannot see pixels: use --env.detector=sim)"
     raise ValueError(
-        f"{field} must be 'none', 'hog', 'yolo' or 'yolo:<weights>', got {spec!r}" + (hint if spec == "sim" else "")
+        f"{field} must be 'none', 'hog', 'yolo', 'yolo:<weights>[@imgsz]' or 'yolo_evt', got {spec!r}"
+        + (hint if spec == "sim" else "")
     )
 
 
 def make_detector(spec: str, image_size: int = 384) -> PersonDetector:
-    """``"hog"``, ``"yolo"`` (yolo11x.pt), ``"yolo:<weights path or name>"`` or ``"sim"`` -> a PersonDetector."""
+    """``"hog"``, ``"yolo"`` (yolo11x.pt), ``"yolo:<weights path or name>[@imgsz]"``, ``"yolo_evt"`` (YOLO11n trained on
+    the simulator's renders, shipped in ``perception/weights/``) or ``"sim"`` -> a PersonDetector."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"detector must be one of {list(DETECTOR_NAMES)} (or 'yolo:<weights>'), got {spec!r}")
     name, _, arg = spec.partition(":")
@@ -136,10 +138,20 @@ def make_detector(spec: str, image_size: int = 384) -> PersonDetector:
         if arg:
             raise ValueError(f"the 'hog' detector takes no argument, got {spec!r}")
         return HogPersonDetector()
-    if name == "yolo":
-        from lerobot_refertrack.perception.yolo import YoloConfig, YoloPersonDetector
+    if name in ("yolo", "yolo_evt"):
+        from lerobot_refertrack.perception.yolo import EVT_WEIGHTS, YoloConfig, YoloPersonDetector
 
-        return YoloPersonDetector(YoloConfig(weights=arg) if arg else YoloConfig())
+        if name == "yolo_evt":
+            if arg:
+                raise ValueError(f"the 'yolo_evt' detector takes no argument, got {spec!r}")
+            return YoloPersonDetector(YoloConfig(weights=str(EVT_WEIGHTS), imgsz=128))
+        weights, _, imgsz = arg.rpartition("@") if "@" in arg else (arg, "", "")
+        kwargs = {"weights": weights} if weights else {}
+        if imgsz:
+            if not imgsz.isdigit():
+                raise ValueError(f"the image size after '@' must be an integer, got {spec!r}")
+            kwargs["imgsz"] = int(imgsz)
+        return YoloPersonDetector(YoloConfig(**kwargs))
     if name == "sim":
         return SimModelDetector(image_size=image_size)
     raise ValueError(f"unknown detector {spec!r}; expected one of {list(DETECTOR_NAMES)} or 'yolo:<weights>'")

@@ -2,6 +2,7 @@
 
 Weights by path or name: a ``.pt`` file (``yolo11x.pt``, the paper's model, by default; it must already be on disk:
 nothing is downloaded) or a model yaml such as ``yolo11n.yaml`` (random weights, built from the config, for tests).
+``yolo_evt`` is YOLO11n trained from scratch on the simulator's renders (``refertrack-train-detector``), at 128 px.
 Person class only, conf 0.1, imgsz 384, as the paper's deployment; ids from the shared ByteTrack
 (``perception/tracking.py``, Apache-2.0), not ultralytics' tracker. ultralytics reads ``YOLO_OFFLINE`` and
 ``YOLO_AUTOINSTALL`` at import: both are forced here before it is imported, so it never reaches the network.
@@ -18,7 +19,8 @@ import numpy as np
 from lerobot_refertrack.perception.detector import PixelPersonDetector
 from lerobot_refertrack.perception.tracking import ByteTrackConfig
 
-PERSON_CLASS = 0  # COCO "person"
+PERSON_CLASS = 0  # COCO "person" (and the only class of the render-trained model)
+EVT_WEIGHTS = Path(__file__).parent / "weights" / "yolo11n_evt_track.pt"  # YOLO11n trained on evt_track renders
 
 
 @dataclass

@@ -63,7 +63,9 @@ class RefertrackDetectorProcessorStep(ObservationProcessorStep):
     def __post_init__(self) -> None:
         check_detector_spec(self.detector)
         if self.detector == "none":
-            raise ValueError("the detector step needs a detector: 'hog', 'yolo' or 'yolo:<weights>', got 'none'")
+            raise ValueError(
+                "the detector step needs a pixel detector ('hog', 'yolo_evt', 'yolo[:<weights>[@imgsz]]'), got 'none'"
+            )
         if self.num_slots < 1:
             raise ValueError(f"num_slots must be >= 1, got {self.num_slots}")
         self._detector = make_detector(self.detector)

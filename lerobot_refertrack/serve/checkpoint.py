@@ -56,7 +56,7 @@ def write_tiny_checkpoint(
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="write an untrained tiny refertrack checkpoint")
     ap.add_argument("output", type=Path)
-    ap.add_argument("--detector", default="hog", help="'none', 'hog', 'yolo' or 'yolo:<weights>'")
+    ap.add_argument("--detector", default="hog", help="'none', 'hog', 'yolo', 'yolo:<weights>[@imgsz]' or 'yolo_evt'")
     ap.add_argument("--image-size", type=int, default=64)
     ap.add_argument("--num-slots", type=int, default=8)
     a = ap.parse_args(argv)

@@ -20,7 +20,7 @@ import torch
 from PIL import Image
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.perception.detector import PixelPersonDetector, make_detector
+from lerobot_refertrack.perception.detector import PIXEL_DETECTORS, PixelPersonDetector, make_detector
 from lerobot_refertrack.perception.tracking import PersonTracker
 from lerobot_refertrack.policy.memory import StreamMemory
 from lerobot_refertrack.policy.processor_detector import RefertrackDetectorProcessorStep, detect_catalog
@@ -95,8 +95,8 @@ class Runtime:
             raise FileNotFoundError(
                 f"--policy.path {policy_path}: no config.json there; expected a checkpoint's pretrained_model directory"
             )
-        if detector != "checkpoint" and (detector == "none" or detector.partition(":")[0] not in ("hog", "yolo")):
-            raise ValueError(f"--detector must be 'checkpoint', 'hog', 'yolo' or 'yolo:<weights>', got {detector!r}")
+        if detector != "checkpoint" and (detector == "none" or detector.partition(":")[0] not in PIXEL_DETECTORS):
+            raise ValueError(f"--detector must be 'checkpoint' or a pixel detector {PIXEL_DETECTORS}, got {detector!r}")
         cfg = RefertrackConfig.from_pretrained(policy_path)
         cfg.device = device
         self.policy = RefertrackPolicy.from_pretrained(policy_path, config=cfg).to(device).eval()

@@ -263,7 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="refertrack-serve", description="ReferTrack WebSocket inference server")
     ap.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint directory (pretrained_model)")
     ap.add_argument(
-        "--detector", default="checkpoint", help="'checkpoint' (the saved preprocessor's), 'hog', 'yolo' or 'yolo:<w>'"
+        "--detector",
+        default="checkpoint",
+        help="'checkpoint' (the saved preprocessor's), 'hog', 'yolo_evt', 'yolo' or 'yolo:<w>[@imgsz]'",
     )
     ap.add_argument("--device", default="cpu", help="torch device of the policy")
     ap.add_argument("--host", default=d.host, help="bind address (default loopback)")

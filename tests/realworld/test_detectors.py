@@ -137,3 +137,13 @@ def test_matching_counts():
     c.add(pred, gt, 0.5)
     assert (c.true_positives, c.false_positives, c.false_negatives) == (1, 1, 1)
     assert c.recall == 0.5 and c.precision == 0.5
+
+
+@needs_ultralytics
+def test_yolo_spec_takes_an_image_size():
+    det = make_detector("yolo:yolo11n.yaml@128")
+    assert det.config.weights == "yolo11n.yaml" and det.config.imgsz == 128
+    with pytest.raises(ValueError, match="must be an integer"):
+        make_detector("yolo:yolo11n.yaml@big")
+    with pytest.raises(ValueError, match="multiple of 32"):
+        make_detector("yolo:yolo11n.yaml@100")

@@ -81,7 +81,7 @@ def test_bad_inputs_name_the_problem():
         step.observation({})
     with pytest.raises(ValueError, match="one frame per row"):
         step.observation({schema.IMAGE_KEY: torch.zeros(1, 2, 3, 8, 8)})
-    with pytest.raises(ValueError, match="needs a detector"):
+    with pytest.raises(ValueError, match="needs a pixel detector"):
         RefertrackDetectorProcessorStep(detector="none")
 
 

@@ -172,5 +172,5 @@ def test_cli_errors_name_the_value(tmp_path, capsys):
     ckpt = small_checkpoint(tmp_path / "ckpt", detector="none")
     with pytest.raises(SystemExit, match="has no detector step"):
         main(["--policy.path", str(ckpt)])
-    with pytest.raises(SystemExit, match="--detector must be 'checkpoint', 'hog'"):
+    with pytest.raises(SystemExit, match="--detector must be 'checkpoint' or a pixel detector"):
         main(["--policy.path", str(ckpt), "--detector", "ssd"])

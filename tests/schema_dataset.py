@@ -27,6 +27,7 @@ def make_schema_dataset(
     seed: int = 0,
     use_videos: bool = True,
     qa_every: int = 0,
+    qa_frames: int = 3,
 ) -> LeRobotDataset:
     """Writes ``num_episodes`` episodes; with ``qa_every > 0`` every ``qa_every``-th episode is a Refer-QA sample."""
     rng = np.random.default_rng(seed)
@@ -55,9 +56,8 @@ def make_schema_dataset(
             else f"follow the person in {named}"
         )
         x0 = rng.uniform(0.1, 0.7, size=len(people))
-        # LeRobot 0.6.1 computes (K, 4) stats with another shape for a one-frame episode, which breaks their
-        # aggregation, so a Refer-QA "episode" holds several questions about one image, as the real synthesis does.
-        frames = 3 if is_qa else frames_per_episode
+        # a Refer-QA "episode" holds several questions about one image, as the real synthesis does (qa_frames)
+        frames = qa_frames if is_qa else frames_per_episode
         for t in range(frames):
             img = np.full((image_size, image_size, 3), 90, dtype=np.uint8)
             boxes = []
@@ -81,7 +81,7 @@ def make_schema_dataset(
                 {
                     schema.IMAGE_KEY: img,
                     schema.STATE_KEY: np.zeros(3, np.float32),
-                    schema.CATALOG_BOXES_KEY: cat.boxes,
+                    schema.CATALOG_BOXES_KEY: schema.catalog_boxes_flat(cat.boxes),
                     schema.CATALOG_VALID_KEY: cat.valid,
                     schema.CATALOG_TRACK_ID_KEY: cat.track_id,
                     schema.TARGET_SLOT_KEY: np.array([slot], np.int64),

@@ -14,6 +14,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from lerobot_refertrack import schema
+
 INFO_FILE = Path("meta") / "info.json"
 SVT_LOG_LEVEL = "2"  # SVT-AV1 (LeRobot's video encoder): warnings and errors only, not its per-episode banner
 
@@ -57,11 +59,36 @@ def schema_mismatch(found: dict[str, dict], expected: dict[str, dict]) -> str | 
             return f"feature {key!r} has dtype {got.get('dtype')!r}, expected {spec['dtype']!r}"
         if list(got.get("shape", ())) != list(spec["shape"]):
             return f"feature {key!r} has shape {tuple(got.get('shape', ()))}, expected {tuple(spec['shape'])}"
+        if "names" in spec and got.get("names") != spec["names"]:
+            return f"feature {key!r} has names {_brief(got.get('names'))}, expected {_brief(spec['names'])}"
     default_keys = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
     extra = sorted(set(found) - set(expected) - default_keys)
     if extra:
         return f"unexpected feature {extra[0]!r}"
     return None
+
+
+def _brief(names: list[str] | None) -> str:
+    """A feature's names, cut to the first and last three when long."""
+    if not names or len(names) <= 6:
+        return repr(names)
+    return f"[{', '.join(map(repr, names[:3]))}, ..., {', '.join(map(repr, names[-3:]))}]"
+
+
+def num_slots_of(features: dict[str, dict], root: Path) -> int:
+    """K of a dataset in the refertrack schema, from its flat catalog ``(4K,)``; errors name ``root``."""
+    spec = features.get(schema.CATALOG_BOXES_KEY)
+    if spec is None:
+        raise ValueError(f"dataset {root} lacks feature {schema.CATALOG_BOXES_KEY!r}: not a refertrack dataset")
+    shape = tuple(spec.get("shape", ()))
+    if len(shape) == 2 and shape[1] == 4:
+        raise ValueError(
+            f"dataset {root} stores {schema.CATALOG_BOXES_KEY} as 2-D {shape} (the schema before the flat catalog); "
+            f"LeRobot's dataset tools cannot edit it: write it again with refertrack-collect / refertrack-referqa"
+        )
+    if len(shape) != 1 or shape[0] % 4 or shape[0] == 0:
+        raise ValueError(f"dataset {root}: {schema.CATALOG_BOXES_KEY} has shape {shape}, expected (4K,) with K >= 1")
+    return shape[0] // 4
 
 
 def check_schema(root: Path, expected: dict[str, dict]) -> None:
@@ -113,48 +140,19 @@ def publish(staging: Path, root: Path) -> None:
         os.replace(staging, root)
 
 
-def _plain_nested_columns(df):
-    """Columns holding 2-D features (an extension dtype, or arrays of arrays) as plain nested lists."""
-    import numpy as np
-    import pandas as pd
-
-    out = df.copy()
-    for col in out.columns:
-        first = out[col].iloc[0] if len(out) else None
-        extension = not isinstance(out[col].dtype, np.dtype)  # e.g. datasets' Array2D dtype "array[float32]"
-        if extension or (isinstance(first, np.ndarray) and first.dtype == object):
-            out[col] = pd.Series([np.asarray(cell.tolist()).tolist() for cell in out[col]], dtype=object)
-    return out
-
-
 def merge_lerobot_datasets(roots: list[Path], root: Path, repo_id: str, features: dict[str, dict]) -> None:
-    """Merges finished datasets into ``root`` with LeRobot's ``aggregate_datasets``, staged and then renamed.
-
-    LeRobot 0.6.1's aggregation re-writes data parquet through ``pa.Table.from_pandas``, which cannot infer a type
-    for 2-D features such as ``observation.catalog.boxes`` (K, 4) (pandas reads them as arrays of arrays). The
-    writer is wrapped for this call only, to hand pyarrow nested lists instead; nothing else changes.
-    """
-    from lerobot.datasets import aggregate
+    """Merges finished datasets into ``root`` with LeRobot's ``aggregate_datasets``, staged and then renamed."""
+    from lerobot.datasets.aggregate import aggregate_datasets
 
     if not roots:
         raise ValueError(f"nothing to merge into {root}: no source datasets")
     for r in roots:
         check_schema(Path(r), features)
     staging = prepare_output_root(Path(root), features, overwrite=True)
-    original = aggregate.to_parquet_one_row_group_per_episode
-
-    def writer(df, path):
-        return original(_plain_nested_columns(df), path)
-
-    aggregate.to_parquet_one_row_group_per_episode = writer
-    try:
-        aggregate.aggregate_datasets(
-            repo_ids=[f"{repo_id}_src{i}" for i in range(len(roots))],
-            aggr_repo_id=repo_id,
-            roots=[Path(r) for r in roots],
-            aggr_root=staging,
-            concatenate_data=False,  # one data file per source: no pandas concat of the datasets' Array2D dtype
-        )
-    finally:
-        aggregate.to_parquet_one_row_group_per_episode = original
+    aggregate_datasets(
+        repo_ids=[f"{repo_id}_src{i}" for i in range(len(roots))],
+        aggr_repo_id=repo_id,
+        roots=[Path(r) for r in roots],
+        aggr_root=staging,
+    )
     publish(staging, Path(root))

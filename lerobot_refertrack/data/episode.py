@@ -145,7 +145,7 @@ class EpisodeRunner:
             )
             cols[schema.IMAGE_KEY].append(obs["pixels"]["front"])
             cols[schema.STATE_KEY].append(np.asarray(obs["agent_pos"], dtype=np.float32))
-            cols[schema.CATALOG_BOXES_KEY].append(cat.boxes)
+            cols[schema.CATALOG_BOXES_KEY].append(schema.catalog_boxes_flat(cat.boxes))  # (4K,)
             cols[schema.CATALOG_VALID_KEY].append(cat.valid)
             cols[schema.CATALOG_TRACK_ID_KEY].append(cat.track_id)
             cols[schema.TARGET_SLOT_KEY].append(np.array([slot], dtype=np.int64))

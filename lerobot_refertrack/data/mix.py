@@ -25,6 +25,7 @@ from tqdm import tqdm
 from lerobot_refertrack import schema
 from lerobot_refertrack.data.dataset_io import (
     merge_lerobot_datasets,
+    num_slots_of,
     quiet_writer_logs,
     read_features,
     schema_mismatch,
@@ -50,10 +51,9 @@ class MixConfig:
 def schema_of(root: Path) -> tuple[int, int]:
     """(K, image size) of a dataset written in ``schema.dataset_features`` layout; errors name the root."""
     feats = read_features(root)
-    for key in (schema.CATALOG_BOXES_KEY, schema.IMAGE_KEY):
-        if key not in feats:
-            raise ValueError(f"dataset {root} lacks feature {key!r}: not a refertrack dataset")
-    k = int(feats[schema.CATALOG_BOXES_KEY]["shape"][0])
+    if schema.IMAGE_KEY not in feats:
+        raise ValueError(f"dataset {root} lacks feature {schema.IMAGE_KEY!r}: not a refertrack dataset")
+    k = num_slots_of(feats, root)
     size = int(feats[schema.IMAGE_KEY]["shape"][0])
     problem = schema_mismatch(feats, schema.dataset_features(k, size))
     if problem:

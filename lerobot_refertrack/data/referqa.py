@@ -53,8 +53,6 @@ class ReferQAConfig:
             raise ValueError(f"persons_range must be (lo, hi) with 1 <= lo <= hi, got {self.persons_range}")
         if hi > self.num_slots:
             raise ValueError(f"persons_range max {hi} exceeds num_slots {self.num_slots}")
-        if lo + int(self.add_negative) < 2:
-            raise ValueError("each QA episode needs >= 2 questions (LeRobot's stats break on 1-frame episodes)")
         if not 0 < self.scale_range[0] <= self.scale_range[1]:
             raise ValueError(f"scale_range must be (lo, hi) with 0 < lo <= hi, got {self.scale_range}")
 
@@ -192,7 +190,7 @@ def qa_frames(composite: Composite, config: ReferQAConfig) -> list[dict]:
             {
                 schema.IMAGE_KEY: img,
                 schema.STATE_KEY: np.zeros(3, dtype=np.float32),
-                schema.CATALOG_BOXES_KEY: composite.boxes,
+                schema.CATALOG_BOXES_KEY: schema.catalog_boxes_flat(composite.boxes),  # (4K,)
                 schema.CATALOG_VALID_KEY: composite.valid,
                 schema.CATALOG_TRACK_ID_KEY: track_id,
                 schema.TARGET_SLOT_KEY: np.array([q.slot], dtype=np.int64),

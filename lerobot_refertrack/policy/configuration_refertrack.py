@@ -269,9 +269,10 @@ class RefertrackConfig(PreTrainedConfig):
         if img.type is not FeatureType.VISUAL:
             raise ValueError(f"{schema.IMAGE_KEY} must be VISUAL, got {img.type}")
         boxes = self.input_features.get(schema.CATALOG_BOXES_KEY)
-        if boxes is not None and tuple(boxes.shape) != (self.num_slots, 4):
+        if boxes is not None and tuple(boxes.shape) not in ((self.num_slots, 4), (4 * self.num_slots,)):
             raise ValueError(
-                f"{schema.CATALOG_BOXES_KEY} has shape {tuple(boxes.shape)}, expected (num_slots={self.num_slots}, 4)"
+                f"{schema.CATALOG_BOXES_KEY} has shape {tuple(boxes.shape)}, expected the env's rows "
+                f"(num_slots={self.num_slots}, 4) or the dataset's flat ({4 * self.num_slots},)"
             )
         if self.output_features:
             act = self.output_features.get(schema.ACTION_KEY)

@@ -5,8 +5,9 @@ Pre:  rename_observations_processor -> to_batch_processor -> refertrack_catalog_
 Post: unnormalizer_processor -> device_processor (cpu)
 
 LeRobot's built-in step names are kept so eval/rollout/fine-tune overrides work. The catalog step batches the custom
-keys (AddBatchDimension only batches state and images), validates the boxes, and cuts more than K boxes to the K
-largest (``perception.catalog.build_catalog`` rules). The instruction step tokenizes ``task``; its config carries the
+keys (AddBatchDimension only batches state and images), turns the dataset's flat catalog (4K,) back into (K, 4) rows
+(``schema.as_catalog_rows``: the env's rows pass as they are), validates the boxes, and cuts more than K boxes to the
+K largest (``perception.catalog.build_catalog`` rules). The instruction step tokenizes ``task``; its config carries the
 tokenizer source and the tiny word list, so a saved pipeline reloads the identical tokenizer offline. Boxes, masks,
 ids and labels (``schema.UNNORMALIZED_KEYS``) never reach the normalizer.
 """
@@ -63,21 +64,32 @@ def fit_catalog(boxes: torch.Tensor, valid: torch.Tensor, track_id: torch.Tensor
 @dataclass
 @ProcessorStepRegistry.register(name="refertrack_catalog_processor")
 class RefertrackCatalogProcessorStep(ObservationProcessorStep):
-    """Batches, validates and fits the catalog keys to K rows. Training windows (B, T, K, 4) are only validated."""
+    """Batches, validates and fits the catalog keys to K rows. Training windows (B, T, K, 4) are only validated.
+
+    The catalog arrives in either layout (``schema.as_catalog_rows``): rows ``(N, 4)`` / ``(B, N, 4)`` from the env
+    or a user, or the dataset's flat ``(4K,)`` / ``(B, 4K)`` / ``(B, T, 4K)``; it leaves as rows.
+    """
 
     num_slots: int = 20
+
+    def __post_init__(self) -> None:
+        if self.num_slots < 2:
+            raise ValueError(
+                f"the refertrack catalog step needs num_slots >= 2, got {self.num_slots}: with one slot the dataset's "
+                "flat catalog (4,) and a catalog row (1, 4) cannot be told apart"
+            )
 
     def observation(self, observation: dict) -> dict:
         obs = dict(observation)
         if schema.CATALOG_BOXES_KEY not in obs:
-            raise ValueError(f"observation lacks {schema.CATALOG_BOXES_KEY!r} (the (K, 4) catalog of person boxes)")
+            raise ValueError(
+                f"observation lacks {schema.CATALOG_BOXES_KEY!r} (the person boxes: (K, 4) rows or flat (4K,))"
+            )
         boxes = _as_tensor(obs[schema.CATALOG_BOXES_KEY]).float()
         if boxes.numel() == 0:  # empty catalog: documented handling, only <NO_EXIST> remains
             boxes = boxes.reshape(*boxes.shape[:-2], 0, 4) if boxes.dim() >= 2 else boxes.reshape(0, 4)
-        if boxes.dim() < 2 or boxes.shape[-1] != 4:
-            raise ValueError(
-                f"{schema.CATALOG_BOXES_KEY} must have shape (K, 4) or (B, K, 4), got {tuple(boxes.shape)}"
-            )
+        else:
+            boxes = schema.as_catalog_rows(boxes, self.num_slots)  # (..., N, 4)
         valid = obs.get(schema.CATALOG_VALID_KEY)
         valid = (
             (boxes.abs().sum(-1) > 0).float() if valid is None else _as_tensor(valid).float().reshape(boxes.shape[:-1])
@@ -111,7 +123,13 @@ class RefertrackCatalogProcessorStep(ObservationProcessorStep):
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features
+        """The catalog leaves as (K, 4) rows, whichever layout it came in."""
+        obs = features.get(PipelineFeatureType.OBSERVATION, {})
+        boxes = obs.get(schema.CATALOG_BOXES_KEY)
+        if boxes is None:
+            return features
+        rows = PolicyFeature(type=boxes.type, shape=(self.num_slots, 4))
+        return {**features, PipelineFeatureType.OBSERVATION: {**obs, schema.CATALOG_BOXES_KEY: rows}}
 
 
 @dataclass

@@ -14,7 +14,10 @@ BOX_TOLERANCE = 1e-4  # normalized boxes may exceed [0, 1] by this much (roundin
 def check_catalog(boxes: torch.Tensor, valid: torch.Tensor, num_slots: int, key: str = "catalog") -> None:
     """boxes (..., K, 4) normalized xyxy, valid (..., K) 0/1: finite, not inverted, in [0, 1], K == num_slots."""
     if boxes.shape[-1] != 4 or boxes.dim() < 2:
-        raise ValueError(f"{key} boxes must have shape (..., K, 4), got {tuple(boxes.shape)}")
+        raise ValueError(
+            f"{key} boxes must be rows of shape (..., K, 4), got {tuple(boxes.shape)} (the dataset's flat (4K,) "
+            "catalog becomes rows in the refertrack preprocessor: pass the batch through it)"
+        )
     if boxes.shape[-2] != num_slots:
         raise ValueError(
             f"{key} has {boxes.shape[-2]} rows, expected num_slots={num_slots} "

@@ -62,7 +62,7 @@ def test_collect_writes_resumes_and_is_deterministic(tmp_path):
     assert ds.meta.total_episodes == totals["kept"] and len(ds) == totals["samples"]
     item = ds[3]
     assert item[schema.IMAGE_KEY].shape == (3, 64, 64) and float(item[schema.SAMPLE_IS_QA_KEY]) == 0.0
-    assert item["task"] and item[schema.CATALOG_BOXES_KEY].shape == (8, 4)
+    assert item["task"] and item[schema.CATALOG_BOXES_KEY].shape == (32,)  # flat: 8 slots x 4
     slots = cols[schema.TARGET_SLOT_KEY].reshape(-1)
     assert ((slots >= 0) & (slots <= 8)).all() and (slots < 8).mean() > 0.5
     # Interrupt: the last chunk lost its marker and its dataset, a staging folder is left behind; the output is gone.

@@ -74,7 +74,8 @@ def test_writes_a_readable_lerobot_dataset(tmp_path):
         slots.append(slot)
         if slot < 8:
             assert item[schema.CATALOG_VALID_KEY][slot] == 1
-            np.testing.assert_allclose(item[schema.CATALOG_BOXES_KEY][slot], item[schema.TARGET_BOX_KEY])
+            rows = schema.catalog_boxes_rows(item[schema.CATALOG_BOXES_KEY])  # (32,) -> (8, 4)
+            np.testing.assert_allclose(rows[slot], item[schema.TARGET_BOX_KEY])
         else:
             assert not item[schema.TARGET_BOX_KEY].any()
     assert slots.count(8) == 3

@@ -144,3 +144,46 @@ def test_a_full_catalog_keeps_its_row_order(pre):
     boxes = torch.tensor([[0.0, 0.0, 0.1, 0.1], [0.0, 0.0, 0.5, 0.5], [0.2, 0.2, 0.3, 0.3], [0.0, 0.0, 0.0, 0.0]])
     out = pre(_obs(boxes, torch.tensor([1.0, 1.0, 1.0, 0.0])))
     assert torch.equal(out[schema.CATALOG_BOXES_KEY][0], boxes)  # slot k is still row k of the env's catalog
+
+
+def test_the_dataset_flat_catalog_and_the_env_rows_give_the_same_batch(pre):
+    """The catalog step reads the dataset's (4K,) layout and the env's (K, 4) rows alike, batched or not."""
+    gen = torch.Generator().manual_seed(1)
+    rows = torch.rand(K, 4, generator=gen) * 0.4
+    rows[:, 2:] += 0.5  # x2 > x1, y2 > y1
+    valid, tid = torch.tensor([1.0, 1.0, 0.0, 1.0]), torch.tensor([3, 9, -1, 4])
+    img = torch.rand(3, IMG, IMG, generator=gen)
+    outs = []
+    for boxes in (rows, schema.catalog_boxes_flat(rows), rows[None], schema.catalog_boxes_flat(rows)[None]):
+        batched = boxes.dim() == 3 or (boxes.dim() == 2 and boxes.shape[-1] != 4)
+        obs = {
+            schema.IMAGE_KEY: img[None] if batched else img,
+            schema.CATALOG_BOXES_KEY: boxes,
+            schema.CATALOG_VALID_KEY: valid[None] if batched else valid,
+            schema.CATALOG_TRACK_ID_KEY: tid[None] if batched else tid,
+            "task": INSTRUCTIONS[0],
+        }
+        outs.append(pre(obs))
+    for out in outs:
+        assert out[schema.CATALOG_BOXES_KEY].shape == (1, K, 4)
+        assert torch.equal(out[schema.CATALOG_BOXES_KEY][0], rows * valid[:, None])
+        assert out[schema.CATALOG_TRACK_ID_KEY].tolist() == [[3, 9, -1, 4]]
+    # a training window (B, T, 4K), as LeRobot's loader gives it, becomes (B, T, K, 4)
+    window = schema.catalog_boxes_flat(rows).expand(2, 3, 4 * K)
+    window_obs = {
+        schema.IMAGE_KEY: img.expand(2, 3, 3, IMG, IMG),
+        schema.CATALOG_BOXES_KEY: window,
+        schema.CATALOG_VALID_KEY: valid.expand(2, 3, K),
+        "task": INSTRUCTIONS[:2],
+    }
+    out = pre(window_obs)
+    assert out[schema.CATALOG_BOXES_KEY].shape == (2, 3, K, 4) and torch.equal(
+        out[schema.CATALOG_BOXES_KEY][1, 2], rows
+    )
+
+
+def test_a_catalog_in_neither_layout_names_both(pre):
+    with pytest.raises(ValueError, match=r"rows \(\.\.\., N, 4\) or flat \(\.\.\., 4K\) with K=num_slots=4"):
+        pre(_obs(torch.zeros(1, 10)))
+    with pytest.raises(ValueError, match="num_slots >= 2"):
+        make_refertrack_pre_post_processors(tiny_config(num_slots=1))

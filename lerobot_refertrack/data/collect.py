@@ -10,6 +10,9 @@ a staging folder and renamed into ``<output>.parts/`` when complete, then marked
 an interruption, the same command skips the done chunks and redoes the interrupted one. When every chunk is done,
 they are merged (LeRobot's ``aggregate_datasets``) into ``<output>`` (and ``<output>_failed``), again through a
 staging folder, so ``<output>`` exists only once it is complete.
+
+``<output>/meta/collect_episodes.json`` lists each episode's outcome by ``episode_index`` (split, env seed, SR, TR,
+end reason, length), to clean the dataset with ``lerobot-edit-dataset --operation.type delete_episodes``.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from lerobot_refertrack.perception.sim_detector import SimDetectorConfig
 
 SPLITS = ("STT", "DT", "AT")
 SPLIT_STREAM = 23  # rng stream id of the split draw: rng(seed, episode, SPLIT_STREAM)
+OUTCOMES_FILE = Path("meta") / "collect_episodes.json"  # per-episode outcomes of a collected dataset
 
 
 @dataclass
@@ -159,17 +163,18 @@ def collect(config: CollectConfig) -> dict:
 
     jobs = episode_jobs(config)
     chunks = [jobs[i : i + config.chunk_episodes] for i in range(0, len(jobs), config.chunk_episodes)]
-    totals = {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}}
+    totals = new_summary()
+    done: dict[int, dict] = {}  # chunk -> its summary, in chunk order (the merged datasets' episode order)
     todo = []
     for k in range(len(chunks)):
         marker = chunk_marker(parts, k)
         if marker.exists():
-            done = json.loads(marker.read_text())
-            for key in ("episodes", "kept", "failed", "samples"):
-                totals[key] += done[key]
-            for s in SPLITS:
-                totals["by_split"][s][0] += done["by_split"][s][0]
-                totals["by_split"][s][1] += done["by_split"][s][1]
+            done[k] = json.loads(marker.read_text())
+            if "records" not in done[k]:
+                raise ValueError(
+                    f"{marker} was written by an older refertrack-collect (2-D catalog); use another --output"
+                )
+            add_summary(totals, done[k])
         else:
             todo.append(k)
 
@@ -187,7 +192,7 @@ def collect(config: CollectConfig) -> dict:
                 if (parts / f"{kind}_{k:05d}").exists():  # published by an interrupted run before its marker
                     shutil.rmtree(parts / f"{kind}_{k:05d}")
                 writers[kind] = LeRobotDataset.create(config.repo_id, config.fps, features, root=path, use_videos=True)
-            summary = {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}}
+            summary = new_summary()
             for record in run_jobs(chunks[k], config):
                 kind = "kept" if record.success else "failed"
                 summary["episodes"] += 1
@@ -195,6 +200,7 @@ def collect(config: CollectConfig) -> dict:
                 summary["by_split"][record.job.split][0 if record.success else 1] += 1
                 if record.success:
                     summary["samples"] += record.num_frames
+                summary["records"].append(episode_outcome(record))
                 if kind in writers:
                     add_episode(writers[kind], record)
                 new_samples += record.num_frames
@@ -212,21 +218,59 @@ def collect(config: CollectConfig) -> dict:
                 else:
                     shutil.rmtree(stage[kind])
             chunk_marker(parts, k).write_text(json.dumps(summary))
-            for key in ("episodes", "kept", "failed", "samples"):
-                totals[key] += summary[key]
-            for s in SPLITS:
-                for j in range(2):
-                    totals["by_split"][s][j] += summary["by_split"][s][j]
+            done[k] = summary
+            add_summary(totals, summary)
     finally:
         bar.close()
 
     elapsed = time.time() - t0
     totals["sim_samples_per_s"] = new_samples / elapsed if new_samples else None
+    records = [r for k in sorted(done) for r in done[k]["records"]]
+    del totals["records"]
     merge_parts(parts, "kept", output, config, features)
+    write_outcomes(output, [r for r in records if r["sr"]])
     if config.keep_failed and totals["failed"]:
-        merge_parts(parts, "failed", output.parent / f"{output.name}_failed", config, features)
+        failed = output.parent / f"{output.name}_failed"
+        merge_parts(parts, "failed", failed, config, features)
+        write_outcomes(failed, [r for r in records if not r["sr"]])
     (output / "meta" / "collect_summary.json").write_text(json.dumps(totals, indent=1))
     return totals
+
+
+def new_summary() -> dict:
+    """Counts of a chunk (or of the whole collection) and the outcome of each episode, in job order."""
+    return {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}, "records": []}
+
+
+def add_summary(totals: dict, summary: dict) -> None:
+    """Adds a chunk's summary into ``totals``."""
+    for key in ("episodes", "kept", "failed", "samples"):
+        totals[key] += summary[key]
+    for s in SPLITS:
+        for j in range(2):
+            totals["by_split"][s][j] += summary["by_split"][s][j]
+    totals["records"] += summary["records"]
+
+
+def episode_outcome(record: EpisodeRecord) -> dict:
+    """What a user may clean a dataset by: the episode's split, env seed, SR, TR, end reason and length."""
+    return {
+        "split": record.job.split,
+        "env_seed": record.job.env_seed,
+        "sr": int(record.success),
+        "tr": round(record.tr, 4),
+        "end_reason": record.end_reason,
+        "length": record.num_frames,
+    }
+
+
+def write_outcomes(root: Path, records: list[dict]) -> None:
+    """``meta/collect_episodes.json``: one outcome per episode of the dataset at ``root``, by ``episode_index``.
+
+    LeRobot's own tools (``lerobot-edit-dataset``) do not carry this file to the datasets they write.
+    """
+    rows = [{"episode_index": i, **r} for i, r in enumerate(records)]
+    (Path(root) / OUTCOMES_FILE).write_text(json.dumps(rows, indent=1))
 
 
 def merge_parts(parts: Path, kind: str, root: Path, config: CollectConfig, features: dict) -> None:

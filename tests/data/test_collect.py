@@ -83,6 +83,12 @@ def test_collect_writes_resumes_and_is_deterministic(tmp_path):
         collect(CollectConfig(output=str(a), workers=1, overwrite=True, **{**kw, "num_slots": 4}))
     summary = json.loads((a / "meta" / "collect_summary.json").read_text())
     assert summary["kept"] == totals["kept"]
+    # one outcome per episode, by the merged dataset's episode_index (the lengths line up)
+    outcomes = json.loads((a / "meta" / "collect_episodes.json").read_text())
+    assert [o["episode_index"] for o in outcomes] == list(range(ds.meta.total_episodes))
+    assert [o["length"] for o in outcomes] == np.asarray(ds.meta.episodes["length"]).tolist()
+    assert all(o["sr"] == 1 and 0.0 <= o["tr"] <= 1.0 and o["split"] in ("STT", "DT", "AT") for o in outcomes)
+    assert [o["env_seed"] for o in outcomes] == sorted(o["env_seed"] for o in outcomes)
 
 
 @pytest.mark.slow

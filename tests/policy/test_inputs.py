@@ -187,3 +187,17 @@ def test_a_catalog_in_neither_layout_names_both(pre):
         pre(_obs(torch.zeros(1, 10)))
     with pytest.raises(ValueError, match="num_slots >= 2"):
         make_refertrack_pre_post_processors(tiny_config(num_slots=1))
+
+
+def test_config_takes_the_dataset_flat_or_the_env_rows_catalog_feature():
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    cfg = tiny_config(num_slots=K)
+    for shape in ((K, 4), (4 * K,)):
+        cfg.input_features[schema.CATALOG_BOXES_KEY] = PolicyFeature(type=FeatureType.STATE, shape=shape)
+        cfg.validate_features()
+    cfg.input_features[schema.CATALOG_BOXES_KEY] = PolicyFeature(type=FeatureType.STATE, shape=(4 * (K + 1),))
+    with pytest.raises(
+        ValueError, match=r"has shape \(20,\), expected the env's rows \(num_slots=4, 4\) or .* \(16,\)"
+    ):
+        cfg.validate_features()

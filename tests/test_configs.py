@@ -20,7 +20,7 @@ def test_train_config_parses(name, preset, llm):
     assert cfg.policy.preset == preset
     assert cfg.policy.llm_name_or_path == llm
     if preset == "paper":
-        assert (cfg.policy.history_len, cfg.policy.num_slots, cfg.policy.image_size) == (31, 20, 384)
+        assert (cfg.policy.history_len, cfg.policy.num_slots, cfg.policy.image_size) == (32, 20, 384)  # H=31 + current
     else:
         assert cfg.policy.image_size == 128 and cfg.policy.catalog_appearance == "roi"
 

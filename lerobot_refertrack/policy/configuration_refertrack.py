@@ -8,6 +8,12 @@ round-trips through ``config.json`` (after the first ``__post_init__`` nothing i
 
 Switches that are ours, beyond the paper (off in the paper preset, on in tiny; see FEASIBILITY.md):
 ``catalog_appearance="roi"``, ``refer_readout="pointer"`` and ``aux_attribute_loss_weight > 0``.
+
+The paper preset is weight-compatible with the released checkpoint (``hjyeee/ReferTrack-Qwen3-4B``, converted with
+``refertrack-convert``): its reference switches (``token_vocabulary``, ``indicator_mlp_norm``, ``catalog_null_box``,
+``position_ids``, ``time_index``, ``vision_fusion``, ``frame_padding``, ``resize_mode``, ``history_box_padding``,
+``waypoint_steps``, ``waypoint_scale``) follow ../shared/docs/REFERENCE_MODEL.md. The tiny preset keeps our earlier
+choices for each of them, so what the tests and the demo train is unchanged.
 """
 
 from __future__ import annotations
@@ -27,17 +33,26 @@ CATALOG_APPEARANCES = ("none", "roi")
 REFER_READOUTS = ("token", "pointer")
 STAGES = (1, 2)
 DTYPES = ("float32", "bfloat16", "float16")
+TOKEN_VOCABULARIES = ("reference", "ours")
+POSITION_IDS = ("sequential", "from_mask")
+TIME_INDICES = ("raw", "normalized")
+VISION_FUSIONS = ("dino_siglip", "siglip_dino")
+FRAME_PADDINGS = ("center", "corner")
+RESIZE_MODES = ("bicubic", "bilinear")
+HISTORY_BOX_PADDINGS = ("earliest", "zero")
+DINO_FAMILIES = ("dinov2", "dinov3")
+REFERENCE_WAYPOINT_STEPS = (0, 1, 2, 3, 5, 6, 7, 8)  # the reference keeps 8 of the 9 poses 0..8: origin, step 4 skipped
 
 PAPER_DEFAULTS: dict[str, object] = {
     "llm_name_or_path": "Qwen/Qwen3-4B",
     "siglip_name_or_path": "google/siglip-so400m-patch14-384",
-    "dino_name_or_path": "facebook/dinov2-small",
+    "dino_name_or_path": "facebook/dinov3-vits16-pretrain-lvd1689m",
     "vision_backbone": "hf",
     "freeze_vision_encoders": True,
     "history_encoder_grad": True,
     "model_dtype": "bfloat16",
     "image_size": 384,
-    "history_len": 31,
+    "history_len": 32,  # the paper's H = 31 history frames, plus the current one
     "num_slots": 20,
     "max_instruction_tokens": 64,
     "catalog_appearance": "none",
@@ -48,6 +63,17 @@ PAPER_DEFAULTS: dict[str, object] = {
     "lr_head": 2e-4,
     "scheduler_warmup_steps": 500,
     "scheduler_decay_steps": 20000,
+    "token_vocabulary": "reference",
+    "indicator_mlp_norm": True,
+    "catalog_null_box": True,
+    "position_ids": "sequential",
+    "time_index": "raw",
+    "vision_fusion": "dino_siglip",
+    "frame_padding": "center",
+    "resize_mode": "bicubic",
+    "history_box_padding": "earliest",
+    "waypoint_steps": REFERENCE_WAYPOINT_STEPS,
+    "waypoint_scale": (0.8, 0.8, 1.572),  # the reference's simulator agent (alpha_xy, alpha_xy, alpha_yaw)
 }
 
 # The tiny preset: the values of the unset preset fields. Encoder: `refertrack-bench policy --probe-encoders 150`
@@ -74,6 +100,18 @@ TINY_OVERRIDES: dict[str, object] = {
     "lr_head": 1e-3,
     "scheduler_warmup_steps": 50,
     "scheduler_decay_steps": 5000,
+    # our earlier choices, kept for the tiny preset (what the tests and the demo train)
+    "token_vocabulary": "ours",
+    "indicator_mlp_norm": False,
+    "catalog_null_box": False,
+    "position_ids": "from_mask",
+    "time_index": "normalized",
+    "vision_fusion": "siglip_dino",
+    "frame_padding": "corner",
+    "resize_mode": "bilinear",
+    "history_box_padding": "zero",
+    "waypoint_steps": None,  # None = 1..M (waypoint j is the pose after j+1 commands)
+    "waypoint_scale": (2.0, 1.0, 1.6),
 }
 
 
@@ -92,7 +130,8 @@ class RefertrackConfig(PreTrainedConfig):
         None  # SiglipVisionModel id or dir (vision_backbone=hf) [paper: "google/siglip-so400m-patch14-384"]
     )
     dino_name_or_path: str | None = (
-        None  # DINOv2 or DINOv3 ViT-S/16 id or dir, via AutoModel [paper: "facebook/dinov2-small"]
+        None  # DINOv2 or DINOv3 ViT-S/16 id or dir, via AutoModel; gated licence, never bundled in a checkpoint
+        # [paper: "facebook/dinov3-vits16-pretrain-lvd1689m", the reference's; the paper's text says DINOv2]
     )
     vision_backbone: str | None = (
         None  # "hf" = SigLIP + DINO grids concatenated; "cnn" = small CNN (tiny, ours) [paper: "hf"]
@@ -111,7 +150,8 @@ class RefertrackConfig(PreTrainedConfig):
     tiny_llm_kv_heads: int = 2  # tiny Qwen3 key/value heads (GQA)
     tiny_llm_intermediate_size: int = 256  # tiny Qwen3 MLP width
     tiny_vit_hidden_size: int = 64  # tiny SigLIP width (vision_backbone=hf with empty ids)
-    tiny_dino_hidden_size: int = 32  # tiny DINOv2 width
+    tiny_dino_hidden_size: int = 32  # tiny DINO width
+    tiny_dino_family: str = "dinov2"  # the tiny DINO's class: "dinov2" or "dinov3" (ViT-S/16 with 4 registers)
     tiny_vit_layers: int = 2  # layers of both tiny ViTs
     tiny_vit_heads: int = 2  # heads of both tiny ViTs
     tiny_vit_patch_size: int = 16  # patch size of both tiny ViTs
@@ -129,16 +169,30 @@ class RefertrackConfig(PreTrainedConfig):
     cnn_image_mean: float = 0.5  # CNN input shift
     cnn_image_std: float = 0.25  # CNN input scale
     camera_view_angle_deg: float = 0.0  # yaw of the camera in the body frame, fed to the TVI view-angle MLP
+    vision_fusion: str | None = (
+        None  # "dino_siglip" = [DINO | SigLIP], SigLIP average-pooled to DINO's grid (reference, 24x24);
+        # "siglip_dino" = [SigLIP | DINO], DINO bilinearly resized to SigLIP's grid (ours) [paper: "dino_siglip"]
+    )
+    frame_padding: str | None = None  # pad to a square: "center" (reference) or "corner" (ours) [paper: "center"]
+    resize_mode: str | None = None  # square -> image_size: "bicubic" (reference) or "bilinear" (ours) [paper: bicubic]
 
     # --- the method ---
-    history_len: int | None = None  # H: frames in the window (H-1 history + the current one) [paper: 31]
+    history_len: int | None = (
+        None  # frames in the window: history_len - 1 history frames + the current one [paper: 32, the paper's H=31]
+    )
     num_slots: int | None = None  # K: catalog rows; slot K is <NO_EXIST> [paper: 20]
     num_waypoints: int = 8  # M: predicted waypoints (x, y, theta)
     dt: float = 0.1  # s between commands (10 fps data); waypoints integrate the commands at dt
     max_instruction_tokens: int | None = (
         None  # instructions are left-padded to this; longer ones raise ValueError [paper: 64]
     )
-    waypoint_scale: tuple[float, float, float] = (2.0, 1.0, 1.6)  # tanh output scale for x (m), y (m), theta (rad)
+    waypoint_steps: tuple[int, ...] | None = (
+        None  # pose index (commands integrated) of each waypoint; 0 = the origin; must hold 1 (the command sent)
+        # [paper: (0, 1, 2, 3, 5, 6, 7, 8), the reference's]; unset in tiny = 1..M
+    )
+    waypoint_scale: tuple[float, float, float] | None = (
+        None  # tanh output scale for x (m), y (m), theta (rad) [paper: (0.8, 0.8, 1.572); tiny: (2.0, 1.0, 1.6)]
+    )
     use_refer_cot: bool = True  # emit the Refer-CoT slot token before <act> (ablation switch; off: the FIFO gets
     # observation.target.box when the batch has it (the paper's "oracle boxes" row), else zeros)
     use_tvbi: bool = True  # add P_bbox(referred box) to history indicators (ablation switch)
@@ -146,6 +200,27 @@ class RefertrackConfig(PreTrainedConfig):
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
     wrong_target_max_iou: float = 0.5  # a "wrong" box must overlap the target's box less than this IoU
+
+    # --- reference arithmetic vs our earlier choices (reference in paper, ours in tiny) ---
+    token_vocabulary: str | None = (
+        None  # "reference" = 1-based <obj_k> + 6 markers, the act token a parameter, the embedding resized to the
+        # tokenizer (27 added rows, 151696 for Qwen3); "ours" = <ped_k> 0-based + <act>, grown only [paper: reference]
+    )
+    indicator_mlp_norm: bool | None = None  # LayerNorm after the first Linear of the TVI and box MLPs [paper: True]
+    catalog_null_box: bool | None = (
+        None  # <NO_EXIST> carries the zero-box token P_bbox(0); invalid slots hold a learned null box [paper: True]
+    )
+    position_ids: str | None = (
+        None  # "sequential" = RoPE positions 0..L-1 over masked slots too (reference); "from_mask" = cumsum of
+        # the mask, padding-invariant (ours). Left instruction padding is skipped by both [paper: "sequential"]
+    )
+    time_index: str | None = (
+        None  # TVI time input: "raw" frame number in the window 0..H-1 (reference); "normalized" to [0, 1] (ours)
+    )
+    history_box_padding: str | None = (
+        None  # history frames before the episode start: "earliest" = the earliest real seen box (reference);
+        # "zero" = not seen (ours) [paper: "earliest"]
+    )
 
     # --- ours, beyond the paper (off here; on in the tiny preset) ---
     catalog_appearance: str | None = (
@@ -203,6 +278,18 @@ class RefertrackConfig(PreTrainedConfig):
         self._choice("refer_readout", REFER_READOUTS)
         self._choice("stage", STAGES)
         self._choice("model_dtype", DTYPES)
+        for name, allowed in (
+            ("token_vocabulary", TOKEN_VOCABULARIES),
+            ("position_ids", POSITION_IDS),
+            ("time_index", TIME_INDICES),
+            ("vision_fusion", VISION_FUSIONS),
+            ("frame_padding", FRAME_PADDINGS),
+            ("resize_mode", RESIZE_MODES),
+            ("history_box_padding", HISTORY_BOX_PADDINGS),
+            ("tiny_dino_family", DINO_FAMILIES),
+        ):
+            self._choice(name, allowed)
+        self._check_waypoint_steps()
         for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -229,6 +316,21 @@ class RefertrackConfig(PreTrainedConfig):
         if self.vision_backbone == "cnn" and self.freeze_vision_encoders:
             raise ValueError("vision_backbone='cnn' has no pretrained weights: set freeze_vision_encoders=false")
 
+    def _check_waypoint_steps(self) -> None:
+        if self.waypoint_steps is None:  # tiny: waypoint j is the pose after j + 1 commands
+            self.waypoint_steps = tuple(range(1, self.num_waypoints + 1))
+        steps = tuple(int(s) for s in self.waypoint_steps)
+        if len(steps) != self.num_waypoints:
+            raise ValueError(f"waypoint_steps must have num_waypoints={self.num_waypoints} entries, got {list(steps)}")
+        if steps[0] < 0 or any(b <= a for a, b in zip(steps, steps[1:])) or 1 not in steps:
+            raise ValueError(f"waypoint_steps must be increasing, >= 0 and contain 1 (the command sent), got {steps}")
+        self.waypoint_steps = steps
+
+    @property
+    def num_commands(self) -> int:
+        """Commands integrated into the waypoint targets: the last waypoint's step."""
+        return int(self.waypoint_steps[-1])
+
     def _choice(self, name: str, allowed: tuple) -> None:
         value = getattr(self, name)
         if value not in allowed:
@@ -241,7 +343,7 @@ class RefertrackConfig(PreTrainedConfig):
 
     @property
     def action_delta_indices(self) -> list[int]:
-        return list(range(self.num_waypoints))
+        return list(range(self.num_commands))
 
     @property
     def reward_delta_indices(self) -> None:

@@ -4,11 +4,26 @@ referred-target boxes (capacity H-1), filled by the model's own choices.
 At the first step the window holds the first frame's tokens repeated with zero boxes ("not seen"), which is exactly
 what training sees at an episode start (LeRobot repeats the first frame and marks it ``_is_pad``; padded frames get
 the zero box). With ``keep_frames`` the raw frames are kept too, for the naive "recompute history" baseline.
+
+``history_box_padding="earliest"`` (the reference, paper preset): the padded history entries before the episode start
+take the earliest real box seen in the window instead of zeros (``pad_with_earliest_box``, shared with training).
 """
 
 from __future__ import annotations
 
 import torch
+
+
+def pad_with_earliest_box(boxes: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """boxes (B, T, 4), pad (B, T) bool -> (B, T, 4): padded rows take the earliest non-zero box of a real row.
+
+    A row with no real non-zero box keeps its zeros ("not seen").
+    """
+    seen = (~pad.bool()) & (boxes.abs().sum(-1) > 0)  # (B, T) real rows with a box
+    first = torch.where(seen.any(1), seen.float().argmax(1), torch.zeros_like(seen[:, 0], dtype=torch.long))  # (B,)
+    earliest = boxes[torch.arange(boxes.shape[0], device=boxes.device), first]  # (B, 4)
+    earliest = earliest * seen.any(1, keepdim=True)
+    return torch.where(pad.bool().unsqueeze(-1), earliest.unsqueeze(1).expand_as(boxes), boxes)
 
 
 class StreamMemory:
@@ -34,6 +49,14 @@ class StreamMemory:
         self.boxes = coarse_now.new_zeros(b, self.history, 4)
         if self.keep_frames:
             self.frames = frame_now.unsqueeze(1).repeat(1, self.history, 1, 1, 1)
+
+    def history_boxes(self, padding: str) -> torch.Tensor:
+        """(B, H-1, 4) boxes for the prefix: padding "zero" as stored, "earliest" via ``pad_with_earliest_box``."""
+        if padding == "zero" or self.history == 0:
+            return self.boxes
+        n_pad = max(self.history - self.steps, 0)  # entries from before the episode start
+        pad = (torch.arange(self.history, device=self.boxes.device) < n_pad).expand(self.boxes.shape[0], -1)
+        return pad_with_earliest_box(self.boxes, pad)
 
     def check_batch(self, b: int) -> None:
         if self.coarse is not None and self.coarse.shape[0] != b:

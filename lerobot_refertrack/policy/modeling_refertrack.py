@@ -9,6 +9,10 @@ Read top to bottom:
 4. ``select_action`` streaming, B envs, one step: encode this frame once, pass 1 (prefill, KV cache kept) -> slot,
                     pass 2 (3 new tokens on the cache) -> waypoints -> command waypoint[0] / dt.
 Shapes: B batch, T = H window frames, K slots, D LLM width, C vision channels, M waypoints.
+
+The paper preset follows the reference (../shared/docs/REFERENCE_MODEL.md) wherever the released weights depend on it:
+LayerNorm in the TVI/box MLPs, ``act_token`` a parameter, ``null_bbox_emb`` for invalid slots and P_bbox(0) after
+<NO_EXIST>, raw time indices, sequential positions; ``refertrack-convert`` maps its checkpoint onto these modules.
 """
 
 from __future__ import annotations
@@ -22,9 +26,15 @@ from torch import nn
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
-from lerobot_refertrack.policy.memory import StreamMemory
-from lerobot_refertrack.policy.planner import PlannerHead, first_command, integrate_commands, waypoints_to_commands
-from lerobot_refertrack.policy.sequence import SequenceLayout, build_prefix, positions_from_mask
+from lerobot_refertrack.policy.memory import StreamMemory, pad_with_earliest_box
+from lerobot_refertrack.policy.planner import (
+    PlannerHead,
+    first_command,
+    waypoint_targets,
+    waypoint_valid,
+    waypoints_to_commands,
+)
+from lerobot_refertrack.policy.sequence import SequenceLayout, build_prefix, sequence_positions
 from lerobot_refertrack.policy.tokenizer import (
     ACT,
     CAT_CLOSE,
@@ -47,7 +57,11 @@ NEG = -1e9  # logit of an impossible slot
 
 
 def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
-    """Qwen3ForCausalLM by id/dir, or a tiny one from a Qwen3Config. The embedding is grown if needed, never shrunk."""
+    """Qwen3ForCausalLM by id/dir, or a tiny one from a Qwen3Config.
+
+    The embedding is resized to the tokenizer (``token_vocabulary="reference"``: Qwen3's 151936 padded rows become
+    151696, as the released checkpoint has), or only grown if needed (ours).
+    """
     from transformers import Qwen3Config, Qwen3ForCausalLM
 
     if config.llm_name_or_path:
@@ -71,9 +85,22 @@ def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
         )
         cfg._attn_implementation = config.attn_implementation
         llm = Qwen3ForCausalLM(cfg).to(torch_dtype(config.model_dtype))
-    if llm.get_input_embeddings().weight.shape[0] < vocab_size:
+    rows = llm.get_input_embeddings().weight.shape[0]
+    if rows < vocab_size or (config.token_vocabulary == "reference" and rows != vocab_size):
         llm.resize_token_embeddings(vocab_size)
     return llm
+
+
+def indicator_mlp(d_in: int, d: int, norm: bool) -> nn.Sequential:
+    """Linear(d_in, D) [-> LayerNorm(D), the reference's] -> GELU -> Linear(D, D). Keys 0, (1), 2 | 3."""
+    mid = [nn.LayerNorm(d)] if norm else []
+    return nn.Sequential(nn.Linear(d_in, d), *mid, nn.GELU(), nn.Linear(d, d))
+
+
+def time_indices(h: int, mode: str, device: torch.device | None = None) -> torch.Tensor:
+    """(H,) time input of the window's frames: "raw" = 0..H-1 (reference), "normalized" = 0..1 (ours)."""
+    t = torch.arange(h, device=device, dtype=torch.float32)
+    return t if mode == "raw" else t / max(h - 1, 1)
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -88,14 +115,15 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 class FrameIndicator(nn.Module):
     """TVI: a learned base + MLP(sin, cos of the view angle) + MLP(time index in the window)."""
 
-    def __init__(self, d: int):
+    def __init__(self, d: int, norm: bool = False):
         super().__init__()
         self.base = nn.Parameter(torch.zeros(d))
-        self.angle_mlp = nn.Sequential(nn.Linear(2, d), nn.GELU(), nn.Linear(d, d))
-        self.time_mlp = nn.Sequential(nn.Linear(1, d), nn.GELU(), nn.Linear(d, d))
+        self.angle_mlp = indicator_mlp(2, d, norm)
+        self.time_mlp = indicator_mlp(1, d, norm)
 
     def forward(self, time_index: torch.Tensor, angle_rad: float) -> torch.Tensor:
-        """time_index (T,) in [0, 1] -> (T, D)."""
+        """time_index (T,) (``time_indices``) -> (T, D). The angle is wrapped to [-pi, pi) first."""
+        angle_rad = (angle_rad + math.pi) % (2 * math.pi) - math.pi
         a = time_index.new_tensor([math.sin(angle_rad), math.cos(angle_rad)])
         return self.base + self.angle_mlp(a) + self.time_mlp(time_index.unsqueeze(-1))
 
@@ -109,14 +137,19 @@ class RefertrackPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         k = config.num_slots
-        self.tokenizer = build_tokenizer(config.tokenizer_source, config.tiny_vocab or [], k)
-        self.token_ids = special_token_ids(self.tokenizer, k)
+        vocab = config.token_vocabulary
+        self.tokenizer = build_tokenizer(config.tokenizer_source, config.tiny_vocab or [], k, vocab)
+        self.token_ids = special_token_ids(self.tokenizer, k, vocab)
         self.llm = build_llm(config, len(self.tokenizer))
         d = self.llm.config.hidden_size
         self.d_model = d
         self.vision = VisionTower(config, d)
-        self.p_bbox = nn.Sequential(nn.Linear(4, d), nn.GELU(), nn.Linear(d, d))  # shared: TVBI + catalog
-        self.tvi = FrameIndicator(d)
+        self.p_bbox = indicator_mlp(4, d, config.indicator_mlp_norm)  # shared: TVBI + catalog
+        self.tvi = FrameIndicator(d, config.indicator_mlp_norm)
+        if vocab == "reference":  # the reference's act token: a learned (1, 1, D) parameter, not a vocabulary row
+            self.act_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+        if config.catalog_null_box:  # the box embedding of an invalid catalog slot (the reference's)
+            self.null_bbox_emb = nn.Parameter(torch.zeros(d))
         if config.refer_readout == "pointer":
             self.pointer_q = nn.Linear(d, config.pointer_dim)
             self.pointer_k = nn.Linear(d, config.pointer_dim)
@@ -130,12 +163,15 @@ class RefertrackPolicy(PreTrainedPolicy):
             coarse=config.coarse_grid**2,
             fine=config.fine_grid**2,
             refer_cot=config.use_refer_cot,
+            no_exist_box=config.catalog_null_box,
         )
         self.register_buffer(
             "slot_vocab_ids",
-            torch.tensor([self.token_ids[slot_token(i)] for i in range(k)] + [self.token_ids[schema.NO_EXIST_TOKEN]]),
+            torch.tensor(
+                [self.token_ids[slot_token(i, vocab)] for i in range(k)] + [self.token_ids[schema.NO_EXIST_TOKEN]]
+            ),
             persistent=False,
-        )  # (K+1,) vocabulary ids of <ped_0..K-1>, <NO_EXIST>
+        )  # (K+1,) vocabulary ids of the K slot tokens (<ped_0..K-1> or <obj_1..K>), <NO_EXIST>
         self._apply_stage()
         self.memory = StreamMemory(config.history_len - 1, keep_frames=config.recompute_history)
         self.last_output: dict[str, torch.Tensor] = {}
@@ -188,9 +224,17 @@ class RefertrackPolicy(PreTrainedPolicy):
         return ids.to(dev).long(), mask.to(dev).long()
 
     def _time_indicators(self) -> torch.Tensor:
-        h = self.config.history_len
-        t = torch.arange(h, device=self.slot_vocab_ids.device, dtype=torch.float32) / max(h - 1, 1)
+        t = time_indices(self.config.history_len, self.config.time_index, self.slot_vocab_ids.device)  # (H,)
         return self.tvi(t, math.radians(self.config.camera_view_angle_deg))  # (H, D)
+
+    def _act(self) -> torch.Tensor:
+        """(D,) the act token: the reference's parameter, or the embedding of <act> (ours)."""
+        if self.config.token_vocabulary == "reference":
+            return self.act_token.view(-1).float()
+        return self._tok(ACT)
+
+    def _positions(self, mask: torch.Tensor) -> torch.Tensor:
+        return sequence_positions(mask, self.layout.instr_len, self.config.position_ids)  # (B, L)
 
     def _prefix(
         self,
@@ -209,8 +253,13 @@ class RefertrackPolicy(PreTrainedPolicy):
         slot_box = self.p_bbox(cat_boxes)  # (B, K, D)
         roi = None
         if cfg.catalog_appearance == "roi":
-            roi = self.vision.roi_tokens(cur_fmap, boxes_to_square(cat_boxes, *image_hw))  # (B, K, D)
+            sq = boxes_to_square(cat_boxes, *image_hw, cfg.frame_padding)
+            roi = self.vision.roi_tokens(cur_fmap, sq)  # (B, K, D)
             slot_box = slot_box + roi
+        no_exist_box = None
+        if cfg.catalog_null_box:  # the reference: invalid slots hold null_bbox_emb, <NO_EXIST> carries P_bbox(0)
+            slot_box = torch.where(cat_valid.unsqueeze(-1) > 0, slot_box, self.null_bbox_emb.float())
+            no_exist_box = self.p_bbox(cat_boxes.new_zeros(4))  # (D,)
         tvi = self._time_indicators()  # (H, D)
         hist_ind = tvi[:-1].unsqueeze(0).expand(ids.shape[0], -1, -1)  # (B, H-1, D)
         if cfg.use_tvbi:
@@ -231,22 +280,17 @@ class RefertrackPolicy(PreTrainedPolicy):
             hist_coarse=hist_coarse,
             cur_indicator=tvi[-1],
             cur_fine=self.vision.fine_tokens(cur_fmap),
-            last_token=self._tok(REFER_OPEN if cfg.use_refer_cot else ACT),
+            last_token=self._tok(REFER_OPEN) if cfg.use_refer_cot else self._act(),
+            no_exist_box_emb=no_exist_box,
         )
         return embeds, mask, roi
 
     def _answer(self, slot: torch.Tensor) -> torch.Tensor:
-        """(B,) chosen slot -> (B, 3, D) embeddings of [<ped_k>|<NO_EXIST>, </reasoning_refer>, <act>]."""
+        """(B,) chosen slot -> (B, 3, D) embeddings of [slot token | <NO_EXIST>, </reasoning_refer>, act]."""
         b = slot.shape[0]
-        ids = torch.stack(
-            [
-                self.slot_vocab_ids[slot],
-                torch.full_like(slot, self.token_ids[REFER_CLOSE]),
-                torch.full_like(slot, self.token_ids[ACT]),
-            ],
-            dim=1,
-        )  # (B, 3)
-        return self._embed_tokens(ids).view(b, 3, -1)
+        ids = torch.stack([self.slot_vocab_ids[slot], torch.full_like(slot, self.token_ids[REFER_CLOSE])], dim=1)
+        act = self._act().view(1, 1, -1).expand(b, 1, -1)  # (B, 1, D)
+        return torch.cat([self._embed_tokens(ids).view(b, 2, -1), act], dim=1)
 
     def _llm(self, embeds, mask, positions, past=None, use_cache=False):
         """Runs the decoder on embeddings. Returns hidden (B, L_new, D) float32 and the cache."""
@@ -285,10 +329,14 @@ class RefertrackPolicy(PreTrainedPolicy):
         actions = batch[schema.ACTION_KEY].float()  # (B, M, 3)
         if actions.dim() == 2:
             actions = actions.unsqueeze(1)
-        if actions.shape[1] != cfg.num_waypoints:
-            raise ValueError(f"action has {actions.shape[1]} steps, expected num_waypoints={cfg.num_waypoints}")
-        target_wp = integrate_commands(actions, cfg.dt)  # (B, M, 3)
-        valid_wp = ~batch.get("action_is_pad", torch.zeros(actions.shape[:2], dtype=torch.bool, device=dev))
+        if actions.shape[1] != cfg.num_commands:
+            raise ValueError(
+                f"action has {actions.shape[1]} steps, expected {cfg.num_commands} (the last of waypoint_steps="
+                f"{list(cfg.waypoint_steps)})"
+            )
+        target_wp = waypoint_targets(actions, cfg.dt, cfg.waypoint_steps)  # (B, M, 3)
+        cmd_pad = batch.get("action_is_pad", torch.zeros(actions.shape[:2], dtype=torch.bool, device=dev))
+        valid_wp = waypoint_valid(cmd_pad, cfg.waypoint_steps)  # (B, M)
         w = (valid_wp & nav.unsqueeze(1)).float().unsqueeze(-1)  # (B, M, 1)
         mse = ((out["waypoints"] - target_wp) ** 2 * w).sum() / (w.sum() * 3).clamp(min=1)
         loss = loss + cfg.waypoint_loss_weight * mse
@@ -395,6 +443,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             if pad is not None:
                 hist_boxes = hist_boxes.masked_fill(pad[:, :-1].bool().unsqueeze(-1), 0.0)
             hist_boxes = hist_boxes.masked_fill(is_qa[:, None, None], 0.0)
+            if pad is not None and cfg.history_box_padding == "earliest":
+                hist_boxes = pad_with_earliest_box(hist_boxes, pad[:, :-1].bool())
             if self.training and cfg.wrong_target_rate > 0:
                 hist_boxes = self._inject_wrong_targets(hist_boxes, cat_all[:, :-1], valid_all[:, :-1])
         else:
@@ -412,7 +462,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         )
         result = {"is_qa": is_qa, "roi": roi}
         if not cfg.use_refer_cot:
-            hidden, _ = self._llm(embeds, mask, positions_from_mask(mask))
+            hidden, _ = self._llm(embeds, mask, self._positions(mask))
             result["waypoints"] = self.planner(hidden[:, -1])
             return result
 
@@ -428,7 +478,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             )
         full = torch.cat([embeds, self._answer(slot_label)], dim=1)  # (B, L+3, D)
         full_mask = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
-        hidden, _ = self._llm(full, full_mask, positions_from_mask(full_mask))
+        hidden, _ = self._llm(full, full_mask, self._positions(full_mask))
         lp = self.layout.length
         result["refer_logits"] = self._refer_logits(hidden[:, lp - 1], hidden[:, :lp], valid_all[:, -1])
         result["waypoints"] = self.planner(hidden[:, -1])  # (B, M, 3)
@@ -441,14 +491,14 @@ class RefertrackPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
         """One streaming step; returns the M commands (B, M, 3) recovered from the waypoints."""
         waypoints, stop = self._step(batch)
-        cmds = waypoints_to_commands(waypoints, self.config.dt)
+        cmds = waypoints_to_commands(waypoints, self.config.dt, self.config.waypoint_steps)
         return cmds.masked_fill(stop[:, None, None], 0.0)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
         """One streaming step for B envs; returns the (B, 3) base velocity [vx, vy, wz] = waypoint[0] / dt."""
         waypoints, stop = self._step(batch)
-        return first_command(waypoints, self.config.dt).masked_fill(stop[:, None], 0.0)
+        return first_command(waypoints, self.config.dt, self.config.waypoint_steps).masked_fill(stop[:, None], 0.0)
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         cfg = self.config
@@ -479,9 +529,16 @@ class RefertrackPolicy(PreTrainedPolicy):
                 b, self.memory.history, -1, self.d_model
             )
         embeds, mask, _ = self._prefix(
-            ids, ids_mask, cat, valid, fmap, tuple(images.shape[-2:]), hist_coarse, self.memory.boxes
+            ids,
+            ids_mask,
+            cat,
+            valid,
+            fmap,
+            tuple(images.shape[-2:]),
+            hist_coarse,
+            self.memory.history_boxes(cfg.history_box_padding),
         )
-        positions = positions_from_mask(mask)
+        positions = self._positions(mask)
         k = cfg.num_slots
         if cfg.use_refer_cot:
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
@@ -494,7 +551,7 @@ class RefertrackPolicy(PreTrainedPolicy):
                 h2, _ = self._llm(answer, mask2, pos2, past=past, use_cache=True)
             else:  # full recompute of prefix + answer
                 full = torch.cat([embeds, answer], dim=1)
-                h2, _ = self._llm(full, mask2, positions_from_mask(mask2))
+                h2, _ = self._llm(full, mask2, self._positions(mask2))
             h_act = h2[:, -1]
             box = torch.cat([cat, cat.new_zeros(b, 1, 4)], dim=1)[torch.arange(b, device=dev), slot]  # (B, 4)
         else:

@@ -4,6 +4,10 @@ Convention: body-frame commands ``[vx, vy, wz]`` held for ``dt`` each; waypoint 
 after ``j + 1`` steps, integrated by explicit Euler from the origin (position uses the heading before the step).
 So ``waypoints[0] / dt`` recovers the first command exactly. The paper's code integrates M+1 points including the
 origin and keeps "8 of 9", reading the command at ``waypoint[1] / dt``: that is the same point, with the origin counted.
+
+``steps`` (``RefertrackConfig.waypoint_steps``) generalises this: waypoint ``j`` is the pose after ``steps[j]``
+commands, step 0 being the origin. Ours (tiny) is ``1..M``; the reference's is ``(0, 1, 2, 3, 5, 6, 7, 8)`` (waypoint 0
+is the origin, step 4 skipped). The command sent is always the waypoint at step 1, divided by ``dt``.
 """
 
 from __future__ import annotations
@@ -24,20 +28,51 @@ def integrate_commands(commands: torch.Tensor, dt: float) -> torch.Tensor:
     return torch.stack([torch.cumsum(dx, -1), torch.cumsum(dy, -1), theta_after], dim=-1)
 
 
-def waypoints_to_commands(waypoints: torch.Tensor, dt: float) -> torch.Tensor:
-    """Exact inverse of ``integrate_commands``: (..., M, 3) waypoints -> (..., M, 3) commands."""
+def waypoint_targets(commands: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None) -> torch.Tensor:
+    """(..., N, 3) commands -> (..., M, 3) poses after ``steps[j]`` commands (0 = the origin); None = 1..N."""
+    poses = integrate_commands(commands, dt)  # (..., N, 3) after 1..N steps
+    if steps is None:
+        return poses
+    if steps[-1] > commands.shape[-2]:
+        raise ValueError(f"waypoint steps {list(steps)} need {steps[-1]} commands, got {commands.shape[-2]}")
+    with_origin = torch.cat([torch.zeros_like(poses[..., :1, :]), poses], dim=-2)  # (..., N+1, 3), 0 = origin
+    return with_origin[..., list(steps), :]
+
+
+def waypoint_valid(command_is_pad: torch.Tensor, steps: tuple[int, ...]) -> torch.Tensor:
+    """(B, N) padded commands -> (B, M) bool: a waypoint is valid when none of the commands it integrates is padding."""
+    ok = torch.cumprod((~command_is_pad.bool()).long(), dim=1).bool()  # (B, N) all commands up to n are real
+    ok = torch.cat([torch.ones_like(ok[:, :1]), ok], dim=1)  # (B, N+1): step 0 (the origin) is always valid
+    return ok[:, list(steps)]
+
+
+def waypoints_to_commands(waypoints: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None) -> torch.Tensor:
+    """Inverse of ``waypoint_targets``: (..., M, 3) waypoints -> (..., steps[-1], 3) commands.
+
+    Between two known poses ``g`` steps apart the command is held constant (the body-frame displacement over
+    ``g * dt``); with consecutive steps (None = 1..M) this is the exact inverse of ``integrate_commands``. A waypoint at
+    step 0 is not used: the origin is exact.
+    """
+    if steps is None:
+        steps = tuple(range(1, waypoints.shape[-2] + 1))
+    keep = [j for j, s in enumerate(steps) if s > 0]
+    poses = waypoints[..., keep, :]  # (..., M', 3) poses after steps > 0
     origin = torch.zeros_like(waypoints[..., :1, :])
-    prev = torch.cat([origin, waypoints[..., :-1, :]], dim=-2)  # pose before each step
-    d = waypoints - prev
+    prev = torch.cat([origin, poses[..., :-1, :]], dim=-2)  # pose before each interval
+    gaps = torch.tensor([b - a for a, b in zip((0,) + tuple(steps[j] for j in keep[:-1]), (steps[j] for j in keep))])
+    span = (gaps.to(waypoints.dtype) * dt).to(waypoints.device)  # (M',) seconds per interval
+    d = poses - prev
     c, s = torch.cos(prev[..., 2]), torch.sin(prev[..., 2])
-    vx = (c * d[..., 0] + s * d[..., 1]) / dt
-    vy = (-s * d[..., 0] + c * d[..., 1]) / dt
-    return torch.stack([vx, vy, d[..., 2] / dt], dim=-1)
+    vx = (c * d[..., 0] + s * d[..., 1]) / span
+    vy = (-s * d[..., 0] + c * d[..., 1]) / span
+    cmds = torch.stack([vx, vy, d[..., 2] / span], dim=-1)  # (..., M', 3)
+    return torch.repeat_interleave(cmds, gaps.to(waypoints.device), dim=-2)  # (..., steps[-1], 3)
 
 
-def first_command(waypoints: torch.Tensor, dt: float) -> torch.Tensor:
-    """(..., M, 3) -> (..., 3): the velocity command of the first step, waypoint[0] / dt."""
-    return waypoints[..., 0, :] / dt
+def first_command(waypoints: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None) -> torch.Tensor:
+    """(..., M, 3) -> (..., 3): the velocity command of the first step, the waypoint at step 1 divided by dt."""
+    j = 0 if steps is None else list(steps).index(1)
+    return waypoints[..., j, :] / dt
 
 
 class PlannerHead(nn.Module):

@@ -123,9 +123,10 @@ class RefertrackInstructionProcessorStep(ObservationProcessorStep):
     vocab: list[str] = field(default_factory=list)  # the tiny tokenizer's words (saved with the pipeline)
     num_slots: int = 20
     max_length: int = 64
+    vocabulary: str = "ours"  # the special tokens added: "reference" (paper) or "ours" (tiny); see tokenizer.py
 
     def __post_init__(self):
-        self._tokenizer = build_tokenizer(self.tokenizer_name, self.vocab, self.num_slots)
+        self._tokenizer = build_tokenizer(self.tokenizer_name, self.vocab, self.num_slots, self.vocabulary)
 
     def observation(self, observation: dict) -> dict:
         comp = self.transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
@@ -144,6 +145,7 @@ class RefertrackInstructionProcessorStep(ObservationProcessorStep):
             "vocab": list(self.vocab),
             "num_slots": self.num_slots,
             "max_length": self.max_length,
+            "vocabulary": self.vocabulary,
         }
 
     def transform_features(
@@ -176,6 +178,7 @@ def make_refertrack_pre_post_processors(
             vocab=list(config.tiny_vocab or []),
             num_slots=config.num_slots,
             max_length=config.max_instruction_tokens,
+            vocabulary=config.token_vocabulary,
         ),
         steps.to_device,
         normalize,

@@ -5,8 +5,14 @@
     <ped_k> | <NO_EXIST>  </reasoning_refer>  <act>                                   <- pass 2 (3 tokens)
 
 Without Refer-CoT the prefix ends in ``<act>`` and there is no pass 2. Invalid catalog rows keep their place (the
-length is fixed) but are masked out of attention; ``position_ids = cumsum(mask) - 1`` so padding never shifts
-positions, and results do not depend on how much padding there is.
+length is fixed) but are masked out of attention. Positions (``RefertrackConfig.position_ids``):
+- ``"from_mask"`` (ours, tiny): ``cumsum(mask) - 1``, so padding never shifts positions, and results do not depend on
+  how much padding there is.
+- ``"sequential"`` (the reference, paper): 0..L-1 over the sequence, masked catalog slots included; only the
+  instruction's left padding is skipped (the reference runs one unpadded instruction, so a row here gets its positions).
+
+The reference (paper preset, ``no_exist_box``) also puts ``P_bbox(0)`` after ``<NO_EXIST>``: ``... <NO_EXIST> P_bbox(0)
+</cat>``, and its act token is a learned parameter rather than the embedding of ``<act>``.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ class SequenceLayout:
     coarse: int  # tokens per history frame
     fine: int  # tokens of the current frame
     refer_cot: bool
+    no_exist_box: bool = False  # <NO_EXIST> is followed by a P_bbox(0) token (the reference)
 
     @property
     def cat_open(self) -> int:
@@ -45,7 +52,7 @@ class SequenceLayout:
 
     @property
     def vis_open(self) -> int:
-        return self.no_exist + 2
+        return self.no_exist + (3 if self.no_exist_box else 2)
 
     @property
     def current_indicator(self) -> int:
@@ -71,6 +78,7 @@ def build_prefix(
     cur_indicator: torch.Tensor,  # (D,) TVI of the current frame
     cur_fine: torch.Tensor,  # (B, f, D)
     last_token: torch.Tensor,  # (D,) <reasoning_refer> or <act>
+    no_exist_box_emb: torch.Tensor | None = None,  # (D,) P_bbox(0) after <NO_EXIST> (layout.no_exist_box)
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Returns embeds (B, L, D) and mask (B, L) int64, L = layout.length."""
     b, _, d = instr.shape
@@ -81,11 +89,14 @@ def build_prefix(
 
     slots = torch.stack([slot_id_emb.unsqueeze(0).expand(b, k, d), slot_box_emb], dim=2).reshape(b, 2 * k, d)
     hist = torch.cat([hist_indicator.unsqueeze(2), hist_coarse], dim=2).reshape(b, -1, d)  # (B, (H-1)(1+c), D)
+    if layout.no_exist_box != (no_exist_box_emb is not None):
+        raise ValueError(f"layout.no_exist_box={layout.no_exist_box} but no_exist_box_emb is {no_exist_box_emb}")
+    no_exist = [one(no_exist_emb)] + ([one(no_exist_box_emb)] if no_exist_box_emb is not None else [])
     parts = [
         instr,
         one(tok["cat_open"]),
         slots,
-        one(no_exist_emb),
+        *no_exist,
         one(tok["cat_close"]),
         one(tok["vis_open"]),
         hist,
@@ -107,3 +118,15 @@ def build_prefix(
 def positions_from_mask(mask: torch.Tensor) -> torch.Tensor:
     """(B, L) 0/1 -> (B, L) position ids: cumsum(mask) - 1, clamped at 0 for leading padding."""
     return (mask.cumsum(dim=1) - 1).clamp(min=0)
+
+
+def sequence_positions(mask: torch.Tensor, instr_len: int, mode: str) -> torch.Tensor:
+    """(B, L) mask -> (B, L) RoPE position ids. "from_mask": cumsum(mask) - 1 (ours). "sequential": every token after
+    the instruction counts, masked catalog slots included (the reference); the instruction's left padding does not."""
+    if mode == "from_mask":
+        return positions_from_mask(mask)
+    if mode != "sequential":
+        raise ValueError(f"position_ids must be 'sequential' or 'from_mask', got {mode!r}")
+    counted = mask.clone()
+    counted[:, instr_len:] = 1
+    return positions_from_mask(counted)

@@ -1,8 +1,14 @@
 """The tokenizer: the LLM's own (real) or an offline word-level one (tiny), plus ReferTrack's special tokens.
 
 The special tokens are added in one fixed order (``special_tokens``), so the policy and the processor derive identical
-ids from the same config. The tiny tokenizer is fully determined by its word list, which the config carries
-(``RefertrackConfig.tiny_vocab`` is filled from ``data/tiny_vocab.txt``), so a checkpoint reloads it offline.
+ids from the same config. Two vocabularies (``RefertrackConfig.token_vocabulary``):
+- ``"reference"`` (paper preset): the released checkpoint's 27 = K + 7 tokens, ``<obj_1>`` .. ``<obj_K>`` (1-based),
+  ``<NO_EXIST>``, ``<cat>``, ``</cat>``, ``<vis>``, ``</vis>``, ``<reasoning_refer>``, ``</reasoning_refer>``; there is
+  no ``<act>`` token (the policy's ``act_token`` is a parameter). On Qwen3's 151669 tokens: ids 151669-151695.
+- ``"ours"`` (tiny preset): ``<ped_0>`` .. ``<ped_{K-1}>`` (0-based), ``<NO_EXIST>``, the six markers, then ``<act>``.
+
+The tiny tokenizer is fully determined by its word list, which the config carries (``RefertrackConfig.tiny_vocab``
+is filled from ``data/tiny_vocab.txt``), so a checkpoint reloads it offline.
 """
 
 from __future__ import annotations
@@ -21,13 +27,19 @@ ACT = "<act>"
 UNK, PAD = "[UNK]", "[PAD]"
 
 
-def slot_token(k: int) -> str:
-    return f"<ped_{k}>"
+VOCABULARIES = ("reference", "ours")
 
 
-def special_tokens(num_slots: int) -> list[str]:
-    """The fixed order: <ped_0>..<ped_{K-1}>, <NO_EXIST>, then the structure tokens."""
-    return [slot_token(k) for k in range(num_slots)] + [
+def slot_token(k: int, vocabulary: str = "ours") -> str:
+    """The token of catalog slot ``k`` (0-based index): ``<obj_{k+1}>`` (reference) or ``<ped_{k}>`` (ours)."""
+    if vocabulary not in VOCABULARIES:
+        raise ValueError(f"vocabulary must be one of {list(VOCABULARIES)}, got {vocabulary!r}")
+    return f"<obj_{k + 1}>" if vocabulary == "reference" else f"<ped_{k}>"
+
+
+def special_tokens(num_slots: int, vocabulary: str = "ours") -> list[str]:
+    """The fixed order: the K slot tokens, <NO_EXIST>, the six structure tokens, then <act> (ours only)."""
+    tokens = [slot_token(k, vocabulary) for k in range(num_slots)] + [
         schema.NO_EXIST_TOKEN,
         CAT_OPEN,
         CAT_CLOSE,
@@ -35,8 +47,8 @@ def special_tokens(num_slots: int) -> list[str]:
         VIS_CLOSE,
         REFER_OPEN,
         REFER_CLOSE,
-        ACT,
     ]
+    return tokens if vocabulary == "reference" else tokens + [ACT]
 
 
 def default_tiny_vocab() -> list[str]:
@@ -59,27 +71,31 @@ def _tiny_tokenizer(vocab: tuple[str, ...]):
 
 
 @lru_cache(maxsize=8)
-def _build(name: str, vocab: tuple[str, ...], num_slots: int):
+def _build(name: str, vocab: tuple[str, ...], num_slots: int, vocabulary: str):
     if name:
         from transformers import AutoTokenizer
 
         tok = AutoTokenizer.from_pretrained(name)
     else:
         tok = _tiny_tokenizer(vocab)
-    tok.add_special_tokens({"additional_special_tokens": special_tokens(num_slots)}, replace_extra_special_tokens=False)
+    tok.add_special_tokens(
+        {"additional_special_tokens": special_tokens(num_slots, vocabulary)}, replace_extra_special_tokens=False
+    )
     if tok.pad_token is None:
         tok.pad_token = tok.eos_token if tok.eos_token is not None else UNK
     tok.padding_side = "left"
     return tok
 
 
-def build_tokenizer(name: str, vocab: list[str] | tuple[str, ...], num_slots: int):
+def build_tokenizer(name: str, vocab: list[str] | tuple[str, ...], num_slots: int, vocabulary: str = "ours"):
     """``name`` = id or dir of a real tokenizer; empty = the word-level tokenizer of ``vocab``. Cached per arguments."""
-    return _build(name, tuple(vocab), num_slots)
+    if vocabulary not in VOCABULARIES:
+        raise ValueError(f"vocabulary must be one of {list(VOCABULARIES)}, got {vocabulary!r}")
+    return _build(name, tuple(vocab), num_slots, vocabulary)
 
 
-def special_token_ids(tokenizer, num_slots: int) -> dict[str, int]:
-    ids = {t: tokenizer.convert_tokens_to_ids(t) for t in special_tokens(num_slots)}
+def special_token_ids(tokenizer, num_slots: int, vocabulary: str = "ours") -> dict[str, int]:
+    ids = {t: tokenizer.convert_tokens_to_ids(t) for t in special_tokens(num_slots, vocabulary)}
     unk = tokenizer.unk_token_id
     missing = [t for t, i in ids.items() if i is None or (unk is not None and i == unk)]
     if missing:

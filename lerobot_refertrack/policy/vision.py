@@ -3,6 +3,10 @@
 Every encoder maps frames (N, 3, h, w) in [0, 1] to a feature grid (N, C, g, g) over the padded square frame; the
 encoders normalize their own inputs. Grid pooling (adaptive average) gives the fine (current) and coarse (history)
 tokens; RoI pooling gives one overlap-weighted feature per box (ours: ``catalog_appearance="roi"``).
+
+Reference arithmetic (paper preset): frames padded to a square with black borders *centred* and resized *bicubic*;
+DINOv3's grid (CLS and 4 registers dropped) concatenated *before* SigLIP's, SigLIP average-pooled to DINO's grid
+(27x27 -> 24x24 at 384 px). Ours (tiny): padding at the bottom/right, bilinear, [SigLIP | DINO] with DINO resized.
 """
 
 from __future__ import annotations
@@ -22,27 +26,42 @@ def torch_dtype(name: str) -> torch.dtype:
     return _DTYPES[name]
 
 
-def pad_to_square(images: torch.Tensor) -> torch.Tensor:
-    """(N, 3, h, w) -> (N, 3, s, s), s = max(h, w), zero-padded on the bottom/right (boxes keep their origin)."""
+def _pad_offsets(h: int, w: int, padding: str) -> tuple[int, int]:
+    """Left and top padding (pixels) that make an (h, w) frame square: "corner" = 0, "center" = half, floored."""
+    if padding not in ("center", "corner"):
+        raise ValueError(f"frame_padding must be 'center' or 'corner', got {padding!r}")
+    s = max(h, w)
+    return ((s - w) // 2, (s - h) // 2) if padding == "center" else (0, 0)
+
+
+def pad_to_square(images: torch.Tensor, padding: str = "corner") -> torch.Tensor:
+    """(N, 3, h, w) -> (N, 3, s, s), s = max(h, w), zero (black) borders: bottom/right ("corner") or centred."""
     h, w = images.shape[-2:]
     s = max(h, w)
     if h == w:
         return images
-    return F.pad(images, (0, s - w, 0, s - h))
+    left, top = _pad_offsets(h, w, padding)
+    return F.pad(images, (left, s - w - left, top, s - h - top))
 
 
-def boxes_to_square(boxes: torch.Tensor, h: int, w: int) -> torch.Tensor:
+def boxes_to_square(boxes: torch.Tensor, h: int, w: int, padding: str = "corner") -> torch.Tensor:
     """Normalized xyxy boxes of an (h, w) frame -> normalized to the padded (s, s) square. (..., 4)."""
     s = float(max(h, w))
+    left, top = _pad_offsets(h, w, padding)
     scale = boxes.new_tensor([w / s, h / s, w / s, h / s])
-    return boxes * scale
+    shift = boxes.new_tensor([left / s, top / s, left / s, top / s])
+    return boxes * scale + shift
 
 
-def prepare_frames(images: torch.Tensor, size: int) -> torch.Tensor:
-    """(N, 3, h, w) float [0, 1] -> (N, 3, size, size): pad to a square, then resize (bilinear, antialiased)."""
-    sq = pad_to_square(images)
+def prepare_frames(images: torch.Tensor, size: int, padding: str = "corner", resize: str = "bilinear") -> torch.Tensor:
+    """(N, 3, h, w) float [0, 1] -> (N, 3, size, size): pad to a square, then resize (antialiased when shrinking)."""
+    if resize not in ("bicubic", "bilinear"):
+        raise ValueError(f"resize_mode must be 'bicubic' or 'bilinear', got {resize!r}")
+    sq = pad_to_square(images, padding)
     if sq.shape[-1] != size:
-        sq = F.interpolate(sq, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+        sq = F.interpolate(sq, size=(size, size), mode=resize, align_corners=False, antialias=True)
+        if resize == "bicubic":
+            sq = sq.clamp(0.0, 1.0)  # bicubic overshoots; pixels stay in [0, 1] as an 8-bit image would
     return sq
 
 
@@ -81,7 +100,14 @@ class HfEncoder(nn.Module):
 
     def __init__(self, config: RefertrackConfig):
         super().__init__()
-        from transformers import AutoConfig, AutoModel, Dinov2Config, SiglipVisionConfig, SiglipVisionModel
+        from transformers import (
+            AutoConfig,
+            AutoModel,
+            Dinov2Config,
+            DINOv3ViTConfig,
+            SiglipVisionConfig,
+            SiglipVisionModel,
+        )
 
         dtype = torch_dtype(config.model_dtype)
         if config.siglip_name_or_path:
@@ -101,7 +127,7 @@ class HfEncoder(nn.Module):
             dino_cfg = AutoConfig.from_pretrained(config.dino_name_or_path)
             self.dino = AutoModel.from_pretrained(config.dino_name_or_path, dtype=dtype)
         else:
-            dino_cfg = Dinov2Config(
+            tiny = dict(
                 hidden_size=config.tiny_dino_hidden_size,
                 intermediate_size=2 * config.tiny_dino_hidden_size,
                 num_hidden_layers=config.tiny_vit_layers,
@@ -109,7 +135,12 @@ class HfEncoder(nn.Module):
                 image_size=config.image_size,
                 patch_size=config.tiny_vit_patch_size,
             )
+            if config.tiny_dino_family == "dinov3":  # ViT-S/16's layout: CLS + 4 registers + patches
+                dino_cfg = DINOv3ViTConfig(**tiny, num_register_tokens=4)
+            else:
+                dino_cfg = Dinov2Config(**tiny)
             self.dino = AutoModel.from_config(dino_cfg).to(dtype)
+        self.fusion = config.vision_fusion
         self.size = config.image_size
         self.siglip_patch = self.siglip.config.patch_size
         self.dino_patch = dino_cfg.patch_size
@@ -125,9 +156,24 @@ class HfEncoder(nn.Module):
         x_d = ((frames - self.dino_mean) / self.dino_std).to(dtype)
         g_s = _vit_grid(self.siglip(pixel_values=x_s).last_hidden_state, self.size, self.siglip_patch)  # (N,Cs,g,g)
         g_d = _vit_grid(self.dino(pixel_values=x_d).last_hidden_state, self.size, self.dino_patch)  # (N,Cd,g',g')
-        if g_d.shape[-1] != g_s.shape[-1]:
-            g_d = F.interpolate(g_d.float(), size=g_s.shape[-2:], mode="bilinear", align_corners=False)
-        return torch.cat([g_s.float(), g_d.float()], dim=1)  # (N, Cs + Cd, g, g)
+        return fuse_grids(g_s.float(), g_d.float(), self.fusion)
+
+
+def fuse_grids(g_s: torch.Tensor, g_d: torch.Tensor, fusion: str) -> torch.Tensor:
+    """SigLIP (N, Cs, g, g) and DINO (N, Cd, g', g') grids -> one (N, Cs + Cd, ., .) grid.
+
+    "dino_siglip" (reference): [DINO | SigLIP] on DINO's grid, SigLIP adaptive-average-pooled to it (27 -> 24).
+    "siglip_dino" (ours): [SigLIP | DINO] on SigLIP's grid, DINO bilinearly resized to it.
+    """
+    if fusion == "dino_siglip":
+        if g_s.shape[-2:] != g_d.shape[-2:]:
+            g_s = F.adaptive_avg_pool2d(g_s, g_d.shape[-2:])
+        return torch.cat([g_d, g_s], dim=1)  # (N, Cd + Cs, g', g')
+    if fusion != "siglip_dino":
+        raise ValueError(f"vision_fusion must be 'dino_siglip' or 'siglip_dino', got {fusion!r}")
+    if g_d.shape[-2:] != g_s.shape[-2:]:
+        g_d = F.interpolate(g_d, size=g_s.shape[-2:], mode="bilinear", align_corners=False)
+    return torch.cat([g_s, g_d], dim=1)  # (N, Cs + Cd, g, g)
 
 
 def grid_pool(fmap: torch.Tensor, grid: int) -> torch.Tensor:
@@ -166,6 +212,7 @@ class VisionTower(nn.Module):
         if self.frozen:
             self.encoder.requires_grad_(False)
         self.size, self.fine_grid, self.coarse_grid = config.image_size, config.fine_grid, config.coarse_grid
+        self.padding, self.resize = config.frame_padding, config.resize_mode
         self.projector = mlp2(self.encoder.out_dim, d_model)
         self.roi_projector = mlp2(self.encoder.out_dim, d_model) if config.catalog_appearance == "roi" else None
 
@@ -177,7 +224,7 @@ class VisionTower(nn.Module):
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 3, h, w) in [0, 1] -> feature grid (N, C, g, g) float32."""
-        frames = prepare_frames(images.float(), self.size)
+        frames = prepare_frames(images.float(), self.size, self.padding, self.resize)
         if self.frozen:
             with torch.no_grad():
                 return self.encoder(frames).float()

@@ -80,11 +80,11 @@ def test_config_round_trip_is_stable(tmp_path):
     paper = RefertrackConfig(device="cpu")
     assert (paper.llm_name_or_path, paper.history_len, paper.num_slots, paper.refer_readout) == (
         "Qwen/Qwen3-4B",
-        31,
+        32,  # the paper's H = 31 history frames + the current one
         20,
         "token",
     )
-    assert paper.observation_delta_indices == list(range(-30, 1)) and paper.action_delta_indices == list(range(8))
+    assert paper.observation_delta_indices == list(range(-31, 1)) and paper.action_delta_indices == list(range(8))
 
 
 def test_policy_and_processor_token_ids_agree():

@@ -25,7 +25,13 @@ from lerobot_refertrack.convert.keymap import NOT_CONVERTED, ConversionError, ma
 WEIGHTS = "refertrack_qwen3_4b.pt"
 MODEL_CONFIG = "model_config.json"
 REFERENCE_DEFAULTS = {"history": 31, "n_waypoints": 8, "max_candidates": 20, "alpha_xy": 0.8, "alpha_yaw": 1.572}
-REQUIRED_VALUES = {"use_tanh_actions": True, "bbox_injection": "add", "use_refer": True, "use_lora": False}
+REQUIRED_VALUES = {
+    "use_tanh_actions": True,
+    "bbox_injection": "add",
+    "use_refer": True,
+    "use_lora": False,
+    "use_angle_tvi": True,
+}
 
 CARD = """---
 library_name: lerobot
@@ -130,6 +136,10 @@ def convert(src: Path, out: Path, weights: str = WEIGHTS, base: dict | None = No
             f"{MODEL_CONFIG}: vision_feat_dim={model_cfg['vision_feat_dim']}, but the target's encoders give {feat} "
             f"channels ({cfg.siglip_name_or_path or 'tiny SigLIP'} + {cfg.dino_name_or_path or 'tiny DINO'})"
         )
+    if "alpha_task" in source:  # the reference's loader also takes the scale from model_config.json, not the buffer
+        buffer = [round(float(v), 4) for v in source["alpha_task"].flatten()]
+        if buffer != [round(float(v), 4) for v in cfg.waypoint_scale]:
+            print(f"note: alpha_task {buffer} in the checkpoint differs from {MODEL_CONFIG}; {MODEL_CONFIG} wins")
     target = policy.state_dict()
     mapped, ignored = map_state_dict(source, target)
     missing, unexpected = policy.load_state_dict(mapped, strict=False)

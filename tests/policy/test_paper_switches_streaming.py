@@ -1,4 +1,4 @@
-"""The reference switches of the paper preset, at tiny size: training runs, streaming == the batched pass, KV == full."""
+"""The paper preset's reference switches at tiny size: training runs, streaming == the batched pass, KV == full."""
 
 import torch
 from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch

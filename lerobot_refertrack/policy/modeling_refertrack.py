@@ -7,7 +7,7 @@ Read top to bottom:
 3. ``forward``      training: one teacher-forced pass over prefix + [<ped_k>, </reasoning_refer>, <act>];
                     alpha * MSE(waypoints) [nav] + CE(refer) [all] + CE(text) [Refer-QA] (+ aux attribute CE).
 4. ``select_action`` streaming, B envs, one step: encode this frame once, pass 1 (prefill, KV cache kept) -> slot,
-                    pass 2 (3 new tokens on the cache) -> waypoints -> command waypoint[0] / dt.
+                    pass 2 (3 new tokens on the cache) -> waypoints -> command = the waypoint at step 1 / dt.
 Shapes: B batch, T = H window frames, K slots, D LLM width, C vision channels, M waypoints.
 
 The paper preset follows the reference (../shared/docs/REFERENCE_MODEL.md) wherever the released weights depend on it:
@@ -496,7 +496,7 @@ class RefertrackPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
-        """One streaming step for B envs; returns the (B, 3) base velocity [vx, vy, wz] = waypoint[0] / dt."""
+        """One streaming step for B envs: the (B, 3) base velocity [vx, vy, wz], the waypoint at step 1 / dt."""
         waypoints, stop = self._step(batch)
         return first_command(waypoints, self.config.dt, self.config.waypoint_steps).masked_fill(stop[:, None], 0.0)
 

@@ -82,7 +82,7 @@ class Session:
 class Runtime:
     """Loads a checkpoint and a detector once; runs one session's frame at a time."""
 
-    def __init__(self, policy_path: str, detector: str = "checkpoint", device: str = "cpu") -> None:
+    def __init__(self, policy_path: str, detector: str = "auto", device: str = "cpu") -> None:
         from lerobot.policies.factory import make_pre_post_processors
 
         from lerobot_refertrack.policy import RefertrackConfig, RefertrackPolicy
@@ -95,8 +95,11 @@ class Runtime:
             raise FileNotFoundError(
                 f"--policy.path {policy_path}: no config.json there; expected a checkpoint's pretrained_model directory"
             )
-        if detector != "checkpoint" and (detector == "none" or detector.partition(":")[0] not in PIXEL_DETECTORS):
-            raise ValueError(f"--detector must be 'checkpoint' or a pixel detector {PIXEL_DETECTORS}, got {detector!r}")
+        named = detector not in ("auto", "checkpoint")
+        if named and (detector == "none" or detector.partition(":")[0] not in PIXEL_DETECTORS):
+            raise ValueError(
+                f"--detector must be 'auto', 'checkpoint' or a pixel detector {PIXEL_DETECTORS}, got {detector!r}"
+            )
         cfg = RefertrackConfig.from_pretrained(policy_path)
         cfg.device = device
         self.policy = RefertrackPolicy.from_pretrained(policy_path, config=cfg).to(device).eval()
@@ -107,6 +110,8 @@ class Runtime:
             preprocessor_overrides={"device_processor": {"device": device}},
         )
         step = next((s for s in self.pre.steps if isinstance(s, RefertrackDetectorProcessorStep)), None)
+        if detector == "auto":  # the checkpoint's own, else the paper's YOLO11x
+            detector = "checkpoint" if step is not None else "yolo"
         if detector == "checkpoint":
             if step is None:
                 raise ValueError(

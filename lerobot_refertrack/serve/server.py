@@ -264,8 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint directory (pretrained_model)")
     ap.add_argument(
         "--detector",
-        default="checkpoint",
-        help="'checkpoint' (the saved preprocessor's), 'hog', 'yolo_evt', 'yolo' or 'yolo:<w>[@imgsz]'",
+        default="auto",
+        help="'auto' (the checkpoint's detector step, else the paper's yolo11x.pt), 'checkpoint', 'hog', 'yolo_evt', "
+        "'yolo' or 'yolo:<weights>[@imgsz]'",
     )
     ap.add_argument("--device", default="cpu", help="torch device of the policy")
     ap.add_argument("--host", default=d.host, help="bind address (default loopback)")
@@ -291,7 +292,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = ServeConfig(a.host, a.port, a.token, a.max_message_bytes, a.max_pixels, a.max_side)
     try:
         runtime = Runtime(a.policy_path, a.detector, a.device)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, ImportError) as e:
         raise SystemExit(f"refertrack-serve: {e}") from None
     asyncio.run(run_server(Server(runtime, cfg)))
 

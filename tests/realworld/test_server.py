@@ -171,6 +171,8 @@ def test_cli_errors_name_the_value(tmp_path, capsys):
     assert info.value.code == 2 and "--port must be in [0, 65535], got 70000" in capsys.readouterr().err
     ckpt = small_checkpoint(tmp_path / "ckpt", detector="none")
     with pytest.raises(SystemExit, match="has no detector step"):
-        main(["--policy.path", str(ckpt)])
-    with pytest.raises(SystemExit, match="--detector must be 'checkpoint' or a pixel detector"):
+        main(["--policy.path", str(ckpt), "--detector", "checkpoint"])
+    with pytest.raises(SystemExit, match="yolo11x.pt' not found on disk|needs ultralytics"):
+        main(["--policy.path", str(ckpt)])  # auto: no step in the checkpoint -> the paper's YOLO11x
+    with pytest.raises(SystemExit, match="--detector must be 'auto', 'checkpoint' or a pixel detector"):
         main(["--policy.path", str(ckpt), "--detector", "ssd"])

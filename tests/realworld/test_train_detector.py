@@ -1,10 +1,9 @@
-"""``refertrack-train-detector``: renders with exact person labels (resumable), YOLO11n training, the shipped weights."""
+"""``refertrack-train-detector``: renders with exact person labels (resumable), YOLO11n training, shipped weights."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from rw_helpers import needs_ultralytics
 
 from lerobot_refertrack.perception.train_detector import label_lines, main
 

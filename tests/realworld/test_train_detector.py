@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rw_helpers import needs_ultralytics
 
 from lerobot_refertrack.perception.train_detector import label_lines, main
+from lerobot_refertrack.perception.yolo import EVT_WEIGHTS
 
 
 def test_label_lines_normalize_and_filter():
@@ -36,3 +38,26 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["train", "--data", str(tmp_path / "nothing")])
     assert info.value.code == 2 and "run the render stage first" in capsys.readouterr().err
+
+
+@needs_ultralytics
+@pytest.mark.skipif(not EVT_WEIGHTS.is_file(), reason="the render-trained weights are not in this checkout")
+def test_shipped_render_detector_finds_the_simulated_target():
+    import gymnasium as gym
+
+    import lerobot_refertrack.sim  # noqa: F401
+    from lerobot_refertrack.perception.detector import make_detector
+    from lerobot_refertrack.perception.matching import greedy_matches
+    from lerobot_refertrack.sim import GYM_NAMESPACE
+
+    env = gym.make(f"{GYM_NAMESPACE}/STT", image_size=128, suite="val", render_mode=None)
+    det = make_detector("yolo_evt")
+    found = 0
+    for seed in range(3):  # the first frame of three held-out episodes: the target stands in view
+        obs, _ = env.reset(seed=seed)
+        gt = env.unwrapped.detections
+        out = det(obs["pixels"]["front"])
+        found += len(greedy_matches(out.boxes_px, gt.boxes_px[gt.is_target], 0.5)) > 0
+        det.reset()
+    env.close()
+    assert found >= 2

@@ -94,7 +94,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(prog="refertrack-bench detector", description=__doc__.split("\n\n")[0])
     ap.add_argument("--detector", default="hog", help="'hog', 'yolo:<weights>', or 'sim' (the ground-truth model)")
     ap.add_argument("--split", default="DT", choices=("STT", "DT", "AT"))
-    ap.add_argument("--episodes", type=int, default=6, help="val-suite episodes (seeds 0..n-1)")
+    ap.add_argument("--episodes", type=int, default=6, help="val-suite episodes")
+    ap.add_argument("--first-episode", type=int, default=0, help="first val-suite episode (seed)")
     ap.add_argument("--stride", type=int, default=5, help="score every n-th frame")
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--max-steps", type=int, default=150, help="steps per episode")
@@ -118,6 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
         a.min_iou,
         a.min_height_frac,
         a.min_visible_frac,
+        a.first_episode,
     )
     print("| detector | split | image | frames | GT persons | recall | precision | target recall | ms/frame |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -144,7 +144,8 @@ def make_detector(spec: str, image_size: int = 384) -> PersonDetector:
         if name == "yolo_evt":
             if arg:
                 raise ValueError(f"the 'yolo_evt' detector takes no argument, got {spec!r}")
-            return YoloPersonDetector(YoloConfig(weights=str(EVT_WEIGHTS), imgsz=128))
+            # conf 0.4, not the paper's 0.1: chosen on val episodes 0-9 (README, "Detectors on the simulator's pixels")
+            return YoloPersonDetector(YoloConfig(weights=str(EVT_WEIGHTS), imgsz=128, conf=0.4))
         weights, _, imgsz = arg.rpartition("@") if "@" in arg else (arg, "", "")
         kwargs = {"weights": weights} if weights else {}
         if imgsz:

@@ -89,3 +89,11 @@ def test_frame_to_uint8_is_exact():
     img = np.random.default_rng(3).integers(0, 256, (16, 24, 3), dtype=np.uint8)
     back = frame_to_uint8(torch.from_numpy(img).permute(2, 0, 1).float() / 255.0)
     np.testing.assert_array_equal(back, img)
+
+
+def test_refertrack_eval_refuses_a_bad_pixel_detector(capsys):
+    from lerobot_refertrack.sim.evaluate import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["--policy-path", "x", "--splits", "DT", "--pixel-detector", "sim"])
+    assert info.value.code == 2 and "cannot see pixels" in capsys.readouterr().err

@@ -89,7 +89,6 @@ def test_lekiwi_mapping_units_and_arm_hold():
         to_lekiwi_action({"x.vel": float("nan"), "y.vel": 0, "omega.vel": 0}, arm)
 
 
-@pytest.mark.slow  # ~25 s: a LeRobot CLI start-up and a dataset write
 def test_lerobot_record_with_the_oracle(tmp_path):
     """``lerobot-record`` records oracle demonstrations through LeRobot's own loop, no flag for the plugin."""
     root, metrics = tmp_path / "demo", tmp_path / "episodes.jsonl"
@@ -123,7 +122,6 @@ def test_lerobot_record_with_the_oracle(tmp_path):
     assert metrics.read_text().strip()  # the episode was scored
 
 
-@pytest.mark.slow  # ~25 s: a LeRobot CLI start-up and 5 s of control
 def test_lerobot_rollout_runs_a_checkpoint_from_pixels(tmp_path):
     """``lerobot-rollout`` runs a checkpoint in LeRobot's control loop; the catalog comes from its detector step."""
     ckpt = small_checkpoint(tmp_path / "ckpt", detector="hog")

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
+from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
+
+FEATURE_ROW_KEY = "observation.feature_row"  # (1,) int64 in a feature-cache dataset: the frame's row in the cache
 
 PRESETS = ("paper", "tiny")
 VISION_BACKBONES = ("hf", "cnn")
@@ -27,6 +29,8 @@ CATALOG_APPEARANCES = ("none", "roi")
 REFER_READOUTS = ("token", "pointer")
 STAGES = (1, 2)
 DTYPES = ("float32", "bfloat16", "float16")
+WAYPOINT_LOSS_REDUCTIONS = ("sum_axes", "mean")
+NEW_TOKEN_INITS = ("mean", "keep")
 
 PAPER_DEFAULTS: dict[str, object] = {
     "llm_name_or_path": "Qwen/Qwen3-4B",
@@ -36,6 +40,7 @@ PAPER_DEFAULTS: dict[str, object] = {
     "freeze_vision_encoders": True,
     "history_encoder_grad": True,
     "model_dtype": "bfloat16",
+    "dtype": "bfloat16",
     "image_size": 384,
     "history_len": 31,
     "num_slots": 20,
@@ -62,6 +67,7 @@ TINY_OVERRIDES: dict[str, object] = {
     "freeze_vision_encoders": False,
     "history_encoder_grad": False,
     "model_dtype": "float32",
+    "dtype": "float32",
     "image_size": 128,
     "history_len": 8,
     "num_slots": 8,
@@ -101,7 +107,13 @@ class RefertrackConfig(PreTrainedConfig):
     history_encoder_grad: bool | None = (
         None  # backprop into the encoder through the H-1 history frames too (ours; moot when frozen) [paper: True]
     )
-    model_dtype: str | None = None  # dtype of the LLM and the encoders; new modules stay float32 [paper: "bfloat16"]
+    # Storage dtype of the FROZEN weights (the encoders; the LLM too in stage 1). Trained weights are always kept in
+    # float32: they are AdamW's master weights (in bf16, an lr-2e-5 update of a 0.01 weight rounds to nothing).
+    model_dtype: str | None = None  # [paper: "bfloat16"]
+    # LeRobot's mixed-precision switch (lerobot-train turns it into Accelerate's mixed_precision): "bfloat16" or
+    # "float16" runs forward and select_action under torch.autocast; "float32" runs everything in float32.
+    dtype: str | None = None  # [paper: "bfloat16"]
+    gradient_checkpointing: bool = False  # recompute the LLM's decoder layers in backward (HF gradient checkpointing)
     attn_implementation: str = "sdpa"  # transformers attention kernel for the LLM
 
     # --- tiny models built from configs ---
@@ -117,6 +129,12 @@ class RefertrackConfig(PreTrainedConfig):
     tiny_vit_patch_size: int = 16  # patch size of both tiny ViTs
     cnn_channels: tuple[int, ...] = (32, 64, 96, 128, 128)  # the 5 conv layers of the CNN encoder
     cnn_strides: tuple[int, ...] = (2, 2, 2, 1, 1)  # their strides: 128 px -> 16x16 map
+
+    # --- frozen-feature cache (refertrack-cache-features) ---
+    # The features/ folder written by refertrack-cache-features. Training on the cache dataset (its
+    # observation.feature_row column) reads the pooled fine/coarse encoder tokens from there instead of decoding and
+    # encoding frames. Needs frozen encoders and catalog_appearance="none". Empty = encode frames.
+    feature_cache: str = ""
 
     # --- vision ---
     image_size: int | None = None  # frames are padded to a square and resized to this many pixels [paper: 384]
@@ -163,6 +181,16 @@ class RefertrackConfig(PreTrainedConfig):
     waypoint_loss_weight: float = 10.0  # alpha in alpha*MSE(waypoints) + CE(refer) + CE(text)
     refer_loss_weight: float = 1.0  # weight of CE(refer token)
     text_loss_weight: float = 1.0  # weight of CE(text), Refer-QA samples only
+    # "sum_axes": squared errors summed over (x, y, theta), averaged over valid waypoints: the paper's and the
+    # reference code's L_nav. "mean": also averaged over the 3 axes (a third of it; this repo's loss before issue 11).
+    waypoint_loss_reduction: str = "sum_axes"
+
+    # --- new token embeddings (only when the LLM comes from a pretrained base; a checkpoint has them trained) ---
+    # "mean": rows of the added tokens (<ped_k>, <NO_EXIST>, ...) = the mean of the base vocabulary's rows plus
+    # Gaussian noise with new_token_init_cov_scale x the rows' per-dimension variance (transformers' mean_resizing
+    # draws from N(mean, 1e-5 * covariance); we keep its diagonal), as the reference code does. "keep": Qwen's rows.
+    new_token_init: str = "mean"
+    new_token_init_cov_scale: float = 1e-5
 
     # --- training ---
     stage: int = 2  # 1 = projector only; 2 = everything but the frozen encoders
@@ -203,6 +231,20 @@ class RefertrackConfig(PreTrainedConfig):
         self._choice("refer_readout", REFER_READOUTS)
         self._choice("stage", STAGES)
         self._choice("model_dtype", DTYPES)
+        self._choice("dtype", DTYPES)
+        self._choice("waypoint_loss_reduction", WAYPOINT_LOSS_REDUCTIONS)
+        self._choice("new_token_init", NEW_TOKEN_INITS)
+        if self.feature_cache:
+            if not self.freeze_vision_encoders:
+                raise ValueError(
+                    f"feature_cache={self.feature_cache!r} needs frozen encoders (freeze_vision_encoders=true): "
+                    "cached features of a trained encoder go stale"
+                )
+            if self.catalog_appearance != "none":
+                raise ValueError(
+                    f"feature_cache needs catalog_appearance='none' (RoI pooling reads the full feature grid, the "
+                    f"cache holds the pooled tokens), got {self.catalog_appearance!r}"
+                )
         for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -261,6 +303,11 @@ class RefertrackConfig(PreTrainedConfig):
     def validate_features(self) -> None:
         if not self.input_features:  # not known yet (a bare config): the policy reads the schema keys directly
             return
+        if schema.IMAGE_KEY not in self.input_features and self.feature_cache:
+            # a feature-cache dataset has no frames; the checkpoint still takes frames at inference
+            s = self.image_size
+            self.input_features[schema.IMAGE_KEY] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, s, s))
+        self.input_features.pop(FEATURE_ROW_KEY, None)  # the cache's row index is read by the preprocessor only
         if schema.IMAGE_KEY not in self.input_features:
             raise ValueError(
                 f"refertrack needs the input feature {schema.IMAGE_KEY!r}; got {list(self.input_features)}"

@@ -14,6 +14,7 @@ Shapes: B batch, T = H window frames, K slots, D LLM width, C vision channels, M
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -21,7 +22,9 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.policy import bundle
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
+from lerobot_refertrack.policy.feature_cache import CACHED_COARSE_KEY, CACHED_FINE_KEY
 from lerobot_refertrack.policy.memory import StreamMemory
 from lerobot_refertrack.policy.planner import PlannerHead, first_command, integrate_commands, waypoints_to_commands
 from lerobot_refertrack.policy.sequence import SequenceLayout, build_prefix, positions_from_mask
@@ -39,21 +42,38 @@ from lerobot_refertrack.policy.tokenizer import (
     special_token_ids,
 )
 from lerobot_refertrack.policy.validation import check_catalog, check_finite
-from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, torch_dtype
+from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
 
 LANG_TOKENS_KEY = "observation.language.tokens"  # (B, Li) int64, left-padded instruction ids (the preprocessor's)
 LANG_MASK_KEY = "observation.language.attention_mask"  # (B, Li) 0/1
 NEG = -1e9  # logit of an impossible slot
 
 
-def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
-    """Qwen3ForCausalLM by id/dir, or a tiny one from a Qwen3Config. The embedding is grown if needed, never shrunk."""
-    from transformers import Qwen3Config, Qwen3ForCausalLM
+def llm_dtype(config: RefertrackConfig) -> torch.dtype:
+    """The LLM's storage dtype: float32 when it is trained (AdamW's master weights), else ``model_dtype``."""
+    return torch.float32 if config.stage == 2 else torch_dtype(config.model_dtype)
 
-    if config.llm_name_or_path:
+
+def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
+    """Qwen3ForCausalLM by id/dir, or a tiny one from a Qwen3Config. The embedding is grown if needed, never shrunk.
+
+    Inside ``bundle.loading_from(folder)`` with a saved LLM config, the architecture comes from the folder and the
+    weights are left uninitialized (``model.safetensors`` fills them): nothing is downloaded.
+    """
+    from transformers import AutoConfig, Qwen3Config, Qwen3ForCausalLM
+    from transformers.initialization import no_init_weights
+
+    saved = bundle.llm_config_dir()
+    if saved is not None:
+        cfg = AutoConfig.from_pretrained(saved)
+        cfg._attn_implementation = config.attn_implementation
+        with no_init_weights():
+            llm = Qwen3ForCausalLM(cfg)
+        llm = llm.to(llm_dtype(config))
+    elif config.llm_name_or_path:
         llm = Qwen3ForCausalLM.from_pretrained(
             config.llm_name_or_path,
-            dtype=torch_dtype(config.model_dtype),
+            dtype=llm_dtype(config),
             attn_implementation=config.attn_implementation,
         )
     else:
@@ -70,10 +90,30 @@ def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
             tie_word_embeddings=True,
         )
         cfg._attn_implementation = config.attn_implementation
-        llm = Qwen3ForCausalLM(cfg).to(torch_dtype(config.model_dtype))
+        llm = Qwen3ForCausalLM(cfg).to(llm_dtype(config))
     if llm.get_input_embeddings().weight.shape[0] < vocab_size:
         llm.resize_token_embeddings(vocab_size)
     return llm
+
+
+@torch.no_grad()
+def init_new_token_rows(llm: nn.Module, new_ids: list[int], cov_scale: float) -> None:
+    """Rows ``new_ids`` of the input (and an untied output) embedding := mean of the base rows + diagonal noise.
+
+    The base rows are the ids below the first new id (the tokenizer appends its added tokens); noise std per
+    dimension = sqrt(cov_scale * variance of the base rows), the diagonal of transformers' ``mean_resizing``.
+    """
+    n_old = min(new_ids)
+    idx = torch.tensor(new_ids)
+    mats = [llm.get_input_embeddings().weight]
+    out = llm.get_output_embeddings()
+    if out is not None and out.weight.data_ptr() != mats[0].data_ptr():
+        mats.append(out.weight)
+    for w in mats:
+        old = w[:n_old].float()  # (V_old, D)
+        mean, std = old.mean(0), (old.var(0) * cov_scale).sqrt()
+        rows = mean + torch.randn(len(new_ids), w.shape[1], device=w.device) * std  # (N_new, D)
+        w[idx.to(w.device)] = rows.to(w.dtype)
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -109,9 +149,15 @@ class RefertrackPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         k = config.num_slots
-        self.tokenizer = build_tokenizer(config.tokenizer_source, config.tiny_vocab or [], k)
+        saved_tok = bundle.tokenizer_dir()
+        tok_source = str(saved_tok) if saved_tok is not None else config.tokenizer_source
+        self.tokenizer = build_tokenizer(tok_source, config.tiny_vocab or [], k)
         self.token_ids = special_token_ids(self.tokenizer, k)
         self.llm = build_llm(config, len(self.tokenizer))
+        if config.llm_name_or_path and bundle.llm_config_dir() is None and config.new_token_init == "mean":
+            init_new_token_rows(self.llm, sorted(self.token_ids.values()), config.new_token_init_cov_scale)
+        if config.gradient_checkpointing:  # decoder layers recompute their activations in backward (training only)
+            self.llm.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         d = self.llm.config.hidden_size
         self.d_model = d
         self.vision = VisionTower(config, d)
@@ -139,6 +185,48 @@ class RefertrackPolicy(PreTrainedPolicy):
         self._apply_stage()
         self.memory = StreamMemory(config.history_len - 1, keep_frames=config.recompute_history)
         self.last_output: dict[str, torch.Tensor] = {}
+
+    # ------------------------------------------------------------------ precision, saving, loading
+    def _autocast(self, device: torch.device):
+        """torch.autocast at ``config.dtype`` (bf16/fp16), a no-op at float32. Nests with lerobot-train's own."""
+        return precision_context(self.config.dtype, device)
+
+    def to_inference_dtype(self) -> RefertrackPolicy:
+        """Deploy: store every weight at ``config.dtype`` (half the memory, no per-call weight casts). Not for training:
+        the float32 master weights are gone. At ``dtype=float32`` nothing changes."""
+        if self.config.dtype != "float32":
+            self.to(torch_dtype(self.config.dtype))
+        return self
+
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, torch.Tensor] | None = None) -> None:
+        """LeRobot's save minus the frozen pretrained encoders, plus the LLM config, tokenizer and encoder configs."""
+        from safetensors.torch import save_model
+
+        self.config._save_pretrained(save_directory)
+        skip = bundle.unbundled_prefixes(self.config)
+        if state_dict is None and not skip:
+            save_model(self, str(save_directory / "model.safetensors"))
+        else:
+            from huggingface_hub import save_torch_state_dict
+
+            sd = self.state_dict() if state_dict is None else state_dict
+            sd = {n: t for n, t in sd.items() if not n.startswith(skip)}
+            total = sum(t.numel() * t.element_size() for t in sd.values())
+            save_torch_state_dict(sd, str(save_directory), max_shard_size=max(total, 1))
+        bundle.save(self, Path(save_directory))
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs) -> RefertrackPolicy:
+        """LeRobot's from_pretrained, the LLM and tokenizer built from the folder (a hub id is fetched whole first)."""
+        folder = Path(pretrained_name_or_path)
+        if not folder.is_dir():
+            from huggingface_hub import snapshot_download
+
+            hub_keys = ("revision", "cache_dir", "token", "force_download", "local_files_only", "proxies")
+            hub = {k: kwargs[k] for k in hub_keys if k in kwargs}
+            folder = Path(snapshot_download(repo_id=str(pretrained_name_or_path), **hub))
+        with bundle.loading_from(folder):
+            return super().from_pretrained(folder, **kwargs)
 
     def _apply_stage(self) -> None:
         if self.config.stage == 1:  # projector only
@@ -198,10 +286,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         ids_mask: torch.Tensor,  # (B, Li)
         cat_boxes: torch.Tensor,  # (B, K, 4)
         cat_valid: torch.Tensor,  # (B, K)
-        cur_fmap: torch.Tensor,  # (B, C, g, g)
+        cur_fmap: torch.Tensor | None,  # (B, C, g, g); None with cached features (no RoI then)
         image_hw: tuple[int, int],
         hist_coarse: torch.Tensor,  # (B, H-1, c, D)
         hist_boxes: torch.Tensor,  # (B, H-1, 4)
+        cur_fine: torch.Tensor | None = None,  # (B, f, D) projected fine tokens; None = from cur_fmap
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Pass 1 embeddings (B, L, D), mask (B, L), and the slots' RoI tokens (B, K, D) or None."""
         cfg = self.config
@@ -230,7 +319,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             hist_indicator=hist_ind,
             hist_coarse=hist_coarse,
             cur_indicator=tvi[-1],
-            cur_fine=self.vision.fine_tokens(cur_fmap),
+            cur_fine=self.vision.fine_tokens(cur_fmap) if cur_fine is None else cur_fine,
             last_token=self._tok(REFER_OPEN if cfg.use_refer_cot else ACT),
         )
         return embeds, mask, roi
@@ -274,6 +363,10 @@ class RefertrackPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        with self._autocast(self.slot_vocab_ids.device):
+            return self._forward(batch)
+
+    def _forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         cfg = self.config
         out = self.predict_window(batch, teacher_slot=True)
         nav = ~out["is_qa"]
@@ -290,7 +383,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         target_wp = integrate_commands(actions, cfg.dt)  # (B, M, 3)
         valid_wp = ~batch.get("action_is_pad", torch.zeros(actions.shape[:2], dtype=torch.bool, device=dev))
         w = (valid_wp & nav.unsqueeze(1)).float().unsqueeze(-1)  # (B, M, 1)
-        mse = ((out["waypoints"] - target_wp) ** 2 * w).sum() / (w.sum() * 3).clamp(min=1)
+        axes = 1 if cfg.waypoint_loss_reduction == "sum_axes" else 3  # paper: summed over (x, y, theta)
+        mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (w.sum() * axes).clamp(min=1)
         loss = loss + cfg.waypoint_loss_weight * mse
         logs["loss_waypoint"] = mse.item()
 
@@ -367,21 +461,27 @@ class RefertrackPolicy(PreTrainedPolicy):
     def predict_window(self, batch: dict[str, torch.Tensor], teacher_slot: bool = True) -> dict[str, torch.Tensor]:
         """The batched pass over a training window. Slot in the action pass: the label (teacher forcing)."""
         cfg = self.config
-        images = self._window(batch, schema.IMAGE_KEY, 3).float()  # (B, T, 3, h, w)
-        check_finite(images, schema.IMAGE_KEY)
-        b, t = images.shape[:2]
-        dev = images.device
         cat_all = self._window(batch, schema.CATALOG_BOXES_KEY, 2).float()  # (B, T, K, 4)
         valid_all = self._window(batch, schema.CATALOG_VALID_KEY, 1).float()  # (B, T, K)
         check_catalog(cat_all, valid_all, cfg.num_slots, schema.CATALOG_BOXES_KEY)
+        b, t = cat_all.shape[:2]
+        dev = cat_all.device
         ids, ids_mask = self._instruction(batch, b)
 
-        cur_fmap = self.vision.encode(images[:, -1])  # (B, C, g, g)
-        # History frames: with history_encoder_grad off (tiny), the encoder learns from the current frame only, which
-        # cuts most of its backward cost; the projector still learns from every frame. The forward is the same.
-        with torch.set_grad_enabled(torch.is_grad_enabled() and cfg.history_encoder_grad):
-            hist_fmap = self.vision.encode(images[:, :-1].flatten(0, 1))  # (B*(T-1), C, g, g)
-        hist_coarse = self.vision.coarse_tokens(hist_fmap).view(b, t - 1, -1, self.d_model)  # (B, T-1, c, D)
+        cur_fine = None
+        if CACHED_FINE_KEY in batch:  # a refertrack-cache-features dataset: no frames, pooled features
+            cur_fine, hist_coarse = self._cached_tokens(batch, b, t)
+            cur_fmap, image_hw = None, (cfg.image_size, cfg.image_size)
+        else:
+            images = self._window(batch, schema.IMAGE_KEY, 3).float()  # (B, T, 3, h, w)
+            check_finite(images, schema.IMAGE_KEY)
+            image_hw = tuple(images.shape[-2:])
+            cur_fmap = self.vision.encode(images[:, -1])  # (B, C, g, g)
+            # History frames: with history_encoder_grad off (tiny), the encoder learns from the current frame only,
+            # which cuts most of its backward cost; the projector still learns from every frame. Same forward.
+            with torch.set_grad_enabled(torch.is_grad_enabled() and cfg.history_encoder_grad):
+                hist_fmap = self.vision.encode(images[:, :-1].flatten(0, 1))  # (B*(T-1), C, g, g)
+            hist_coarse = self.vision.coarse_tokens(hist_fmap).view(b, t - 1, -1, self.d_model)  # (B, T-1, c, D)
 
         is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
         if schema.SAMPLE_IS_QA_KEY in batch:
@@ -406,9 +506,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             cat_all[:, -1],
             valid_all[:, -1],
             cur_fmap,
-            tuple(images.shape[-2:]),
+            image_hw,
             hist_coarse,
             hist_boxes,
+            cur_fine=cur_fine,
         )
         result = {"is_qa": is_qa, "roi": roi}
         if not cfg.use_refer_cot:
@@ -436,6 +537,23 @@ class RefertrackPolicy(PreTrainedPolicy):
         result["slot_label"] = slot_label
         return result
 
+    def _cached_tokens(self, batch: dict, b: int, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The feature cache's pooled features -> projected fine (B, f, D) and history coarse (B, T-1, c, D)."""
+        cfg = self.config
+        fine = batch[CACHED_FINE_KEY].float()
+        coarse = batch[CACHED_COARSE_KEY].float()
+        f, c = cfg.fine_grid**2, cfg.coarse_grid**2
+        if cfg.catalog_appearance != "none":
+            raise ValueError("cached features carry no feature grid for RoI pooling: set catalog_appearance='none'")
+        if fine.dim() != 3 or fine.shape[:2] != (b, f) or coarse.shape[:3] != (b, t - 1, c):
+            raise ValueError(
+                f"cached features must be {CACHED_FINE_KEY} (B={b}, {f}, C) and {CACHED_COARSE_KEY} "
+                f"(B={b}, H-1={t - 1}, {c}, C), got {tuple(fine.shape)} and {tuple(coarse.shape)}"
+            )
+        check_finite(fine, CACHED_FINE_KEY)
+        check_finite(coarse, CACHED_COARSE_KEY)
+        return self.vision.projector(fine), self.vision.projector(coarse)
+
     # ------------------------------------------------------------------ streaming inference
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
@@ -451,6 +569,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         return first_command(waypoints, self.config.dt).masked_fill(stop[:, None], 0.0)
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        with self._autocast(self.slot_vocab_ids.device):
+            waypoints, stop = self._stream_step(batch)
+        return waypoints.float(), stop
+
+    def _stream_step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         cfg = self.config
         images = batch[schema.IMAGE_KEY].float()
         if images.dim() == 3:

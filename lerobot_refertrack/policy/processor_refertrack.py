@@ -13,7 +13,9 @@ ids and labels (``schema.UNNORMALIZED_KEYS``) never reach the normalizer.
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,6 +34,7 @@ from lerobot.processor.normalize_processor import NormalizerProcessorStep
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
+from lerobot_refertrack.policy.feature_cache import FeatureCacheProcessorStep
 from lerobot_refertrack.policy.modeling_refertrack import LANG_MASK_KEY, LANG_TOKENS_KEY
 from lerobot_refertrack.policy.tokenizer import build_tokenizer, encode_instructions
 from lerobot_refertrack.policy.validation import check_catalog
@@ -117,7 +120,11 @@ class RefertrackCatalogProcessorStep(ObservationProcessorStep):
 @dataclass
 @ProcessorStepRegistry.register(name="refertrack_instruction_processor")
 class RefertrackInstructionProcessorStep(ObservationProcessorStep):
-    """Tokenizes ``task`` into left-padded ids + mask (the policy's own tokenizer: same source, same special tokens)."""
+    """Tokenizes ``task`` into left-padded ids + mask (the policy's own tokenizer: same source, same special tokens).
+
+    A real tokenizer's files travel in the step's state (``state_dict``: one uint8 tensor per file, in the pipeline's
+    ``.safetensors``), so a saved preprocessor reloads it offline; it is built lazily, after ``load_state_dict``.
+    """
 
     tokenizer_name: str = ""  # real tokenizer id/dir; "" = the word-level one of ``vocab``
     vocab: list[str] = field(default_factory=list)  # the tiny tokenizer's words (saved with the pipeline)
@@ -125,7 +132,34 @@ class RefertrackInstructionProcessorStep(ObservationProcessorStep):
     max_length: int = 64
 
     def __post_init__(self):
-        self._tokenizer = build_tokenizer(self.tokenizer_name, self.vocab, self.num_slots)
+        self._tokenizer = None
+        self._files_dir: tempfile.TemporaryDirectory | None = None
+
+    @property
+    def tokenizer(self):
+        if self._tokenizer is None:
+            self._tokenizer = build_tokenizer(self.tokenizer_name, self.vocab, self.num_slots)
+        return self._tokenizer
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        if not self.tokenizer_name:  # the word-level tokenizer is rebuilt from ``vocab``
+            return {}
+        with tempfile.TemporaryDirectory() as tmp:
+            self.tokenizer.save_pretrained(tmp)
+            return {
+                f"tokenizer_file.{p.name}": torch.frombuffer(bytearray(p.read_bytes()), dtype=torch.uint8)
+                for p in sorted(Path(tmp).iterdir())
+                if p.is_file()
+            }
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        files = {k.removeprefix("tokenizer_file."): v for k, v in state.items() if k.startswith("tokenizer_file.")}
+        if not files:
+            return
+        self._files_dir = tempfile.TemporaryDirectory(prefix="refertrack_tokenizer_")
+        for name, data in files.items():
+            (Path(self._files_dir.name) / name).write_bytes(data.numpy().tobytes())
+        self._tokenizer = build_tokenizer(self._files_dir.name, self.vocab, self.num_slots)
 
     def observation(self, observation: dict) -> dict:
         comp = self.transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
@@ -133,7 +167,7 @@ class RefertrackInstructionProcessorStep(ObservationProcessorStep):
         if task is None:
             raise ValueError(f"the refertrack preprocessor needs the instruction under {schema.TASK_KEY!r}")
         task = [task] if isinstance(task, str) else list(task)
-        ids, mask = encode_instructions(self._tokenizer, task, self.max_length)
+        ids, mask = encode_instructions(self.tokenizer, task, self.max_length)
         obs = dict(observation)
         obs[LANG_TOKENS_KEY], obs[LANG_MASK_KEY] = ids, mask
         return obs
@@ -177,6 +211,7 @@ def make_refertrack_pre_post_processors(
             num_slots=config.num_slots,
             max_length=config.max_instruction_tokens,
         ),
+        *([FeatureCacheProcessorStep.for_config(config)] if config.feature_cache else []),
         steps.to_device,
         normalize,
     ]

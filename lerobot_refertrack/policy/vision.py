@@ -7,6 +7,7 @@ tokens; RoI pooling gives one overlap-weighted feature per box (ours: ``catalog_
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -20,6 +21,13 @@ _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torc
 
 def torch_dtype(name: str) -> torch.dtype:
     return _DTYPES[name]
+
+
+def precision_context(dtype: str, device: torch.device | str):
+    """torch.autocast at ``dtype`` ("bfloat16"/"float16") on ``device``'s type; a no-op at "float32"."""
+    if dtype == "float32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch_dtype(dtype))
 
 
 def pad_to_square(images: torch.Tensor) -> torch.Tensor:

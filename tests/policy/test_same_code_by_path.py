@@ -68,7 +68,15 @@ def test_models_load_by_path_and_run(tmp_path):
     )
     policy = RefertrackPolicy(cfg)
     # the weights are the saved ones, the embedding was not shrunk, the encoders are frozen
-    assert torch.equal(policy.llm.get_input_embeddings().weight, llm.get_input_embeddings().weight)
+    emb, base = policy.llm.get_input_embeddings().weight, llm.get_input_embeddings().weight
+    new_ids = sorted(policy.token_ids.values())
+    n_old = new_ids[0]  # the special tokens were appended after the base vocabulary
+    assert emb.shape == base.shape and torch.equal(emb[:n_old], base[:n_old])
+    # the new tokens' rows start at the base rows' mean (+ noise of 1e-5 x their variance), not at Qwen's spare rows
+    mean = base[:n_old].mean(0)
+    assert (emb[new_ids] - mean).abs().max() < 0.05 * base[:n_old].std()
+    assert (base[new_ids] - mean).abs().max() > 0.1 * base[:n_old].std()
+    assert not torch.equal(emb[new_ids[0]], emb[new_ids[1]])  # the noise tells them apart
     assert torch.equal(
         policy.vision.encoder.siglip.vision_model.embeddings.patch_embedding.weight,
         sig.vision_model.embeddings.patch_embedding.weight,

@@ -94,7 +94,7 @@ def test_policy_and_processor_token_ids_agree():
         tokenizer_name=cfg.tokenizer_source, vocab=cfg.tiny_vocab, num_slots=K, max_length=cfg.max_instruction_tokens
     )
     for text in INSTRUCTIONS + [schema.REFER_QA_PROMPT.format(caption="a man in a red jacket")]:
-        ids = step._tokenizer(text, add_special_tokens=False)["input_ids"]
+        ids = step.tokenizer(text, add_special_tokens=False)["input_ids"]
         assert ids == policy.tokenizer(text, add_special_tokens=False)["input_ids"]
         assert policy.tokenizer.unk_token_id not in ids, text  # the vocabulary covers instructions and the QA prompt
 

@@ -69,6 +69,7 @@ def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
         cfg._attn_implementation = config.attn_implementation
         with no_init_weights():
             llm = Qwen3ForCausalLM(cfg)
+        llm.tie_weights()  # skipped with the initialization; a tied lm_head is saved once
         llm = llm.to(llm_dtype(config))
     elif config.llm_name_or_path:
         llm = Qwen3ForCausalLM.from_pretrained(

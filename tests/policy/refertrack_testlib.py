@@ -97,3 +97,54 @@ def window_batch(ep: dict, step: int, h: int, slots: torch.Tensor, m: int, task:
         schema.ACTION_KEY: torch.randn(b, m, 3, generator=gen) * 0.3,
         schema.TASK_KEY: task,
     }
+
+
+def save_base_models(root, image_size: int = IMG):
+    """Same-class tiny base models saved as a hub download would be: a Qwen3 LLM + its tokenizer (root/llm), a
+    SigLIP (root/siglip) and a DINOv2 (root/dino). Returns (llm, siglip, dino)."""
+    from transformers import (
+        Dinov2Config,
+        Dinov2Model,
+        Qwen3Config,
+        Qwen3ForCausalLM,
+        SiglipVisionConfig,
+        SiglipVisionModel,
+    )
+
+    from lerobot_refertrack.policy.tokenizer import _tiny_tokenizer, default_tiny_vocab
+
+    tok = _tiny_tokenizer(tuple(default_tiny_vocab()))
+    llm = Qwen3ForCausalLM(
+        Qwen3Config(
+            vocab_size=len(tok) + 40,  # spare rows, as Qwen3 has: nothing is resized
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=2,
+            num_attention_heads=2,
+            num_key_value_heads=1,
+            head_dim=16,
+            tie_word_embeddings=True,
+        )
+    )
+    llm.save_pretrained(root / "llm")
+    tok.save_pretrained(root / "llm")
+    vit = dict(intermediate_size=64, num_hidden_layers=1, num_attention_heads=2, image_size=image_size)
+    sig = SiglipVisionModel(SiglipVisionConfig(hidden_size=32, patch_size=8, **vit))
+    sig.save_pretrained(root / "siglip")
+    dino = Dinov2Model(Dinov2Config(hidden_size=16, patch_size=16, **{**vit, "intermediate_size": 32}))
+    dino.save_pretrained(root / "dino")
+    return llm, sig, dino
+
+
+def by_path_config(root, **overrides) -> RefertrackConfig:
+    """The paper-class build (Qwen3 + SigLIP + DINO by path, frozen encoders) on the models of save_base_models."""
+    base = dict(
+        vision_backbone="hf",
+        llm_name_or_path=str(root / "llm"),
+        siglip_name_or_path=str(root / "siglip"),
+        dino_name_or_path=str(root / "dino"),
+        freeze_vision_encoders=True,
+        catalog_appearance="none",
+        aux_attribute_loss_weight=0.0,
+    )
+    return tiny_config(**{**base, **overrides})

@@ -1,60 +1,17 @@
 """The real loading code (vision_backbone=hf, models by path) runs the same policy code as the tiny preset."""
 
 import torch
-from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch
-from transformers import Dinov2Config, Dinov2Model, Qwen3Config, Qwen3ForCausalLM, SiglipVisionConfig, SiglipVisionModel
+from refertrack_testlib import INSTRUCTIONS, episode, save_base_models, tiny_config, window_batch
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy import RefertrackPolicy
-from lerobot_refertrack.policy.tokenizer import _tiny_tokenizer, default_tiny_vocab
 
 K, H, M = 4, 3, 4
 
 
-def _save_models(root):
-    tok = _tiny_tokenizer(tuple(default_tiny_vocab()))
-    llm = Qwen3ForCausalLM(
-        Qwen3Config(
-            vocab_size=len(tok) + 40,  # spare rows, as Qwen3 has: nothing is resized
-            hidden_size=32,
-            intermediate_size=64,
-            num_hidden_layers=2,
-            num_attention_heads=2,
-            num_key_value_heads=1,
-            head_dim=16,
-            tie_word_embeddings=True,
-        )
-    )
-    llm.save_pretrained(root / "llm")
-    tok.save_pretrained(root / "llm")
-    sig = SiglipVisionModel(
-        SiglipVisionConfig(
-            hidden_size=32,
-            intermediate_size=64,
-            num_hidden_layers=1,
-            num_attention_heads=2,
-            image_size=32,
-            patch_size=8,
-        )
-    )
-    sig.save_pretrained(root / "siglip")
-    dino = Dinov2Model(
-        Dinov2Config(
-            hidden_size=16,
-            intermediate_size=32,
-            num_hidden_layers=1,
-            num_attention_heads=2,
-            image_size=32,
-            patch_size=16,
-        )
-    )
-    dino.save_pretrained(root / "dino")
-    return llm, sig, dino
-
-
 def test_models_load_by_path_and_run(tmp_path):
     torch.manual_seed(0)
-    llm, sig, dino = _save_models(tmp_path)
+    llm, sig, dino = save_base_models(tmp_path)
     cfg = tiny_config(
         num_slots=K,
         history_len=H,

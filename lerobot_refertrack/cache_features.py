@@ -34,6 +34,11 @@ from lerobot_refertrack.policy.feature_cache import (
 )
 from lerobot_refertrack.policy.vision import VisionTower, grid_pool, precision_context
 
+# Columns a policy training on the cache never reads (it ignores the state; track ids are for deployment; the
+# attribute loss needs RoI features, which the cache excludes). Dropped: LeRobot's loader queries every windowed
+# observation.* column H times per sample, and that query is most of a cached step (refertrack-bench cache).
+UNUSED_WITH_CACHE = (schema.STATE_KEY, schema.CATALOG_TRACK_ID_KEY, schema.TARGET_ATTRS_KEY)
+
 
 @dataclasses.dataclass
 class CacheConfig:
@@ -55,7 +60,8 @@ def _write_meta(features_dir: Path, meta: dict) -> None:
 
 
 def _copy_without_frames(src, out: Path, repo_id: str) -> None:
-    """The source dataset minus its frames, plus the feature-row column (LeRobot's own modify_features)."""
+    """The source dataset minus its frames and UNUSED_WITH_CACHE, plus the feature-row column (LeRobot's own
+    modify_features)."""
     from lerobot.datasets.dataset_tools import modify_features
 
     n = src.meta.total_frames
@@ -65,7 +71,7 @@ def _copy_without_frames(src, out: Path, repo_id: str) -> None:
     modify_features(
         src,
         add_features={FEATURE_ROW_KEY: (np.arange(n, dtype=np.int64), {"dtype": "int64", "shape": [1], "names": None})},
-        remove_features=[schema.IMAGE_KEY],
+        remove_features=[k for k in (schema.IMAGE_KEY, *UNUSED_WITH_CACHE) if k in src.meta.features],
         output_dir=staging,
         repo_id=repo_id,
     )
@@ -81,6 +87,11 @@ def cache_features(cc: CacheConfig) -> dict:
         raise ValueError(
             "refertrack-cache-features needs frozen pretrained-class encoders: vision_backbone='hf' and "
             f"freeze_vision_encoders=true, got {cfg.vision_backbone!r} / {cfg.freeze_vision_encoders}"
+        )
+    if not (cfg.siglip_name_or_path and cfg.dino_name_or_path):
+        raise ValueError(
+            "refertrack-cache-features needs the encoders by id or path (siglip_name_or_path, dino_name_or_path): "
+            "encoders built from configs get new random weights in every build, so no later policy would match"
         )
     src_root, out = Path(cc.dataset_root), Path(cc.output)
     if not (src_root / "meta" / "info.json").is_file():

@@ -1,5 +1,5 @@
 """refertrack-cache-features: the cache dataset gives the identical loss on the same batch, resumes, refuses a
-mismatched policy, and lerobot-train trains on it (bf16 autocast, gradient checkpointing) into a deployable checkpoint."""
+mismatched policy, and lerobot-train trains on it (bf16 autocast, checkpointing) into a deployable checkpoint."""
 
 from __future__ import annotations
 
@@ -48,7 +48,9 @@ def setup(tmp_path_factory):
 
 def _batch(root: Path, cfg, indices: list[int]) -> dict:
     meta = LeRobotDataset("local/x", root=root).meta
-    ds = LeRobotDataset("local/x", root=root, delta_timestamps=resolve_delta_timestamps(cfg, meta), video_backend="pyav")
+    ds = LeRobotDataset(
+        "local/x", root=root, delta_timestamps=resolve_delta_timestamps(cfg, meta), video_backend="pyav"
+    )
     return default_collate([ds[i] for i in indices])
 
 

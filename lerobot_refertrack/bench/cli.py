@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data,refer} [args...]``: runs ``lerobot_refertrack.bench.<name>.main(argv)``."""
+"""``refertrack-bench {policy,sim,data,refer,size,cache,gpu} [args...]``: runs ``bench.<name>.main(argv)``."""
 
 from __future__ import annotations
 
@@ -10,6 +10,9 @@ BENCHES = {
     "sim": "evt_track env steps per second, at 128 and 384, one env and a vector env of 2",
     "data": "collection samples/s with 1 and 2 workers, and training-loader samples/s",
     "refer": "a checkpoint's refer accuracy on a dataset, with and without the TVBI history, by catalog case",
+    "size": "memory and FLOPs of a training step at real size, computed from the configs (nothing run)",
+    "cache": "training samples/s with and without the frozen-feature cache, paper-class dimensions, tiny ViTs",
+    "gpu": "the paper preset, random weights, bf16: streaming latency, training step, peak memory (any device)",
 }
 
 

@@ -51,7 +51,7 @@ def tokenizer_dir() -> Path | None:
 
 def unbundled_prefixes(config) -> tuple[str, ...]:
     """State-dict prefixes left out of ``model.safetensors``: frozen encoders that load from an id or a path."""
-    if config.vision_backbone != "hf" or not config.freeze_vision_encoders:
+    if config.vision_backbone != "hf" or not config.freeze_vision_encoders or config.base_weights == "random":
         return ()
     out = []
     if config.siglip_name_or_path:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
-from lerobot.optim import AdamWConfig
+from lerobot.optim import AdamWConfig, OptimizerConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_refertrack import schema
@@ -31,6 +31,7 @@ STAGES = (1, 2)
 DTYPES = ("float32", "bfloat16", "float16")
 WAYPOINT_LOSS_REDUCTIONS = ("sum_axes", "mean")
 NEW_TOKEN_INITS = ("mean", "keep")
+BASE_WEIGHTS = ("pretrained", "random")
 
 PAPER_DEFAULTS: dict[str, object] = {
     "llm_name_or_path": "Qwen/Qwen3-4B",
@@ -83,6 +84,14 @@ TINY_OVERRIDES: dict[str, object] = {
 }
 
 
+@OptimizerConfig.register_subclass("refertrack_adamw")
+@dataclass
+class RefertrackAdamWConfig(AdamWConfig):
+    """LeRobot's AdamW with torch's ``fused`` switch (None = torch's default, foreach)."""
+
+    fused: bool | None = None
+
+
 @PreTrainedConfig.register_subclass("refertrack")
 @dataclass
 class RefertrackConfig(PreTrainedConfig):
@@ -115,6 +124,10 @@ class RefertrackConfig(PreTrainedConfig):
     dtype: str | None = None  # [paper: "bfloat16"]
     gradient_checkpointing: bool = False  # recompute the LLM's decoder layers in backward (HF gradient checkpointing)
     attn_implementation: str = "sdpa"  # transformers attention kernel for the LLM
+    # "pretrained": the ids/dirs above give weights; "random": only their architecture (a local config.json or a
+    # packaged copy, policy/base_configs.py), random weights, and the offline word-level tokenizer unless
+    # tokenizer_name is set: for benchmarks of the real size where nothing can be downloaded.
+    base_weights: str = "pretrained"
 
     # --- tiny models built from configs ---
     tiny_llm_hidden_size: int = 128  # tiny Qwen3 width D
@@ -199,6 +212,9 @@ class RefertrackConfig(PreTrainedConfig):
     lr_head: float | None = None  # planner head (the paper's code; the paper says 1e-4) [paper: 2e-4]
     weight_decay: float = 0.0  # AdamW weight decay
     grad_clip_norm: float = 1.0  # gradient norm clip
+    # torch's fused AdamW: one kernel per step; the default foreach AdamW allocates a temporary the size of all
+    # trained weights (16 GB at 4B float32), which does not fit beside 62 GB of weights, grads and moments on 80 GB
+    optimizer_fused: bool = True
     scheduler_warmup_steps: int | None = None  # linear warm-up steps [paper: 500]
     scheduler_decay_steps: int | None = None  # cosine decay steps (the paper's 20K stage-2 steps) [paper: 20000]
     scheduler_decay_lr_ratio: float = 0.1  # final lr as a fraction of each group's peak
@@ -232,6 +248,7 @@ class RefertrackConfig(PreTrainedConfig):
         self._choice("stage", STAGES)
         self._choice("model_dtype", DTYPES)
         self._choice("dtype", DTYPES)
+        self._choice("base_weights", BASE_WEIGHTS)
         self._choice("waypoint_loss_reduction", WAYPOINT_LOSS_REDUCTIONS)
         self._choice("new_token_init", NEW_TOKEN_INITS)
         if self.feature_cache:
@@ -290,7 +307,12 @@ class RefertrackConfig(PreTrainedConfig):
         return None
 
     def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.lr_new, weight_decay=self.weight_decay, grad_clip_norm=self.grad_clip_norm)
+        return RefertrackAdamWConfig(
+            lr=self.lr_new,
+            weight_decay=self.weight_decay,
+            grad_clip_norm=self.grad_clip_norm,
+            fused=self.optimizer_fused,
+        )
 
     def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
         return CosineDecayWithWarmupSchedulerConfig(
@@ -328,4 +350,6 @@ class RefertrackConfig(PreTrainedConfig):
     @property
     def tokenizer_source(self) -> str:
         """The real tokenizer's id/dir, or "" for the offline word-level one."""
+        if self.base_weights == "random":
+            return self.tokenizer_name
         return self.tokenizer_name or self.llm_name_or_path

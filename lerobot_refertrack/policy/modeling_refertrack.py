@@ -71,6 +71,12 @@ def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
             llm = Qwen3ForCausalLM(cfg)
         llm.tie_weights()  # skipped with the initialization; a tied lm_head is saved once
         llm = llm.to(llm_dtype(config))
+    elif config.llm_name_or_path and config.base_weights == "random":
+        from lerobot_refertrack.policy.base_configs import base_config
+
+        cfg = base_config(config.llm_name_or_path)
+        cfg._attn_implementation = config.attn_implementation
+        llm = Qwen3ForCausalLM(cfg).to(llm_dtype(config))
     elif config.llm_name_or_path:
         llm = Qwen3ForCausalLM.from_pretrained(
             config.llm_name_or_path,
@@ -155,7 +161,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.tokenizer = build_tokenizer(tok_source, config.tiny_vocab or [], k)
         self.token_ids = special_token_ids(self.tokenizer, k)
         self.llm = build_llm(config, len(self.tokenizer))
-        if config.llm_name_or_path and bundle.llm_config_dir() is None and config.new_token_init == "mean":
+        pretrained_llm = config.llm_name_or_path and config.base_weights == "pretrained"
+        if pretrained_llm and bundle.llm_config_dir() is None and config.new_token_init == "mean":
             init_new_token_rows(self.llm, sorted(self.token_ids.values()), config.new_token_init_cov_scale)
         if config.gradient_checkpointing:  # decoder layers recompute their activations in backward (training only)
             self.llm.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
@@ -193,10 +200,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         return precision_context(self.config.dtype, device)
 
     def to_inference_dtype(self) -> RefertrackPolicy:
-        """Deploy: store every weight at ``config.dtype`` (half the memory, no per-call weight casts). Not for training:
-        the float32 master weights are gone. At ``dtype=float32`` nothing changes."""
+        """Deploy: store the LLM (all but ~2% of the trained weights) at ``config.dtype``: half its memory, no weight
+        casts per call under autocast. Not for training: its float32 master weights are gone. The small new modules
+        stay float32 (their LayerNorms need float32 weights on a CPU). At ``dtype=float32`` nothing changes."""
         if self.config.dtype != "float32":
-            self.to(torch_dtype(self.config.dtype))
+            self.llm.to(torch_dtype(self.config.dtype))
         return self
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, torch.Tensor] | None = None) -> None:

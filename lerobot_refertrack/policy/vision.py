@@ -92,7 +92,11 @@ class HfEncoder(nn.Module):
         from transformers import AutoConfig, AutoModel, Dinov2Config, SiglipVisionConfig, SiglipVisionModel
 
         dtype = torch_dtype(config.model_dtype)
-        if config.siglip_name_or_path:
+        if config.base_weights == "random" and config.siglip_name_or_path:  # architecture only (benchmarks)
+            from lerobot_refertrack.policy.base_configs import base_config
+
+            self.siglip = SiglipVisionModel(base_config(config.siglip_name_or_path)).to(dtype)
+        elif config.siglip_name_or_path:
             self.siglip = SiglipVisionModel.from_pretrained(config.siglip_name_or_path, dtype=dtype)
         else:
             self.siglip = SiglipVisionModel(
@@ -105,7 +109,12 @@ class HfEncoder(nn.Module):
                     patch_size=config.tiny_vit_patch_size,
                 )
             ).to(dtype)
-        if config.dino_name_or_path:
+        if config.base_weights == "random" and config.dino_name_or_path:
+            from lerobot_refertrack.policy.base_configs import base_config
+
+            dino_cfg = base_config(config.dino_name_or_path)
+            self.dino = AutoModel.from_config(dino_cfg).to(dtype)
+        elif config.dino_name_or_path:
             dino_cfg = AutoConfig.from_pretrained(config.dino_name_or_path)
             self.dino = AutoModel.from_pretrained(config.dino_name_or_path, dtype=dtype)
         else:

@@ -60,8 +60,7 @@ def test_paper_configs_fit_the_memory_table():
     assert one.policy.dtype == "bfloat16" and one.policy.gradient_checkpointing and one.policy.feature_cache
     assert one.batch_size <= r["max_micro_batch_80gb_ckpt"]
     multi = draccus.parse(TrainPipelineConfig, config_path=CONFIGS / "train_paper.json", args=[])
-    big = size_table(SizeConfig(gpu_memory_gib=141.0))  # 8 x H200: DDP, per-GPU batch x 8 = the paper's 256
-    assert multi.batch_size * 8 == 256 and multi.batch_size <= big["max_micro_batch_80gb_ckpt"]
+    assert multi.batch_size * 8 == 256 and multi.batch_size <= r["max_micro_batch_80gb_ckpt"]  # 8 x 80 GB, DDP
 
 
 def _bench_gpu_tiny(tmp_path, dtype: str) -> dict:

@@ -28,8 +28,10 @@ GIB = 2**30
 @dataclasses.dataclass
 class SizeConfig:
     preset: str = "paper"  # policy preset sized (the real size; tiny has no base configs)
-    global_batch: int = 256  # the paper's batch (summed over GPUs and accumulation)
-    gpu_memory_gib: float = 80.0  # one H100 80GB
+    global_batch: int = 256  # the paper's batch (summed over GPUs)
+    micro_batch: int = 32  # per-GPU batch of configs/train_paper.json and train_paper_1gpu.json
+    steps: int = 20000  # optimizer steps of those configs
+    gpu_memory_gib: float = 79.6  # one H100 80GB (81559 MiB)
     usable_fraction: float = 0.90  # of it, for tensors (the allocator, CUDA context and fragmentation take the rest)
     peak_tflops: float = 989.0  # H100 SXM dense bf16 peak
     mfu: float = 0.35  # assumed model-FLOPs utilization for the step-time estimate (not measured)
@@ -97,10 +99,11 @@ def size_table(sc: SizeConfig) -> dict:
     small = 6 * (trainable - sum(p.numel() for n, p in policy.named_parameters() if n.startswith("llm.")))
 
     llm_params = sum(p.numel() for n, p in policy.named_parameters() if n.startswith("llm.") and p.requires_grad)
-    # fp32 weights, fp32 grads, AdamW m and v (fused: no step temporaries); frozen weights at model_dtype; autocast's
-    # bf16 copies of the LLM weights, kept from the forward through the backward
+    # fp32 weights, fp32 grads, AdamW m and v (fused: no step temporaries); frozen weights at model_dtype. Without
+    # checkpointing, autocast also keeps bf16 copies of the LLM weights from the forward through the backward (with
+    # it, the policy turns autocast's weight cache off: one layer's copies at a time)
     autocast_copies = 2 * llm_params if cfg.dtype != "float32" else 0
-    states = trainable * (4 + 4 + 8) + frozen_bytes + autocast_copies
+    states = trainable * (4 + 4 + 8) + frozen_bytes
     layer_b = llm_layer_bytes_per_token(llm_cfg)
     n_layers, d = llm_cfg.num_hidden_layers, llm_cfg.hidden_size
     act = n_layers * seq * layer_b  # per sample, no checkpointing
@@ -126,6 +129,7 @@ def size_table(sc: SizeConfig) -> dict:
         "trainable_params": trainable,
         "frozen_params": frozen,
         "states_gib": states / GIB,
+        "autocast_copies_gib": autocast_copies / GIB,
         "act_per_sample_gib": act / GIB,
         "act_per_sample_ckpt_gib": act_ckpt / GIB,
         "vision_transient_per_sample_gib": vision_transient / GIB,
@@ -141,6 +145,16 @@ def size_table(sc: SizeConfig) -> dict:
         "accumulation_for_global_batch": math.ceil(sc.global_batch / micro_pow2) if micro_pow2 else None,
         "est_step_s_1gpu_cache_ckpt": step_flops_cache / (sc.peak_tflops * 1e12 * sc.mfu),
         "est_step_s_8gpu_cache_ckpt": step_flops_cache / (8 * sc.peak_tflops * 1e12 * sc.mfu),
+        "micro_batch": sc.micro_batch,
+        "micro_batch_states_plus_act_gib": (states + sc.micro_batch * act_ckpt) / GIB,
+        "est_run_h_1gpu": sc.steps
+        * step_flops_cache
+        * sc.micro_batch
+        / sc.global_batch
+        / (sc.peak_tflops * 1e12 * sc.mfu)
+        / 3600,
+        "steps": sc.steps,
+        "gpu_memory_gib": sc.gpu_memory_gib,
         "assumed_peak_tflops": sc.peak_tflops,
         "assumed_mfu": sc.mfu,
     }
@@ -150,7 +164,8 @@ def markdown(r: dict) -> str:
     g = "GiB"
     rows = [
         ("parameters trained / frozen", f"{r['trainable_params'] / 1e9:.2f}B / {r['frozen_params'] / 1e9:.2f}B"),
-        ("weights, grads, AdamW (fp32 master), frozen, bf16 copies", f"{r['states_gib']:.1f} {g}"),
+        ("weights + grads + AdamW (fp32 master) + frozen encoders", f"{r['states_gib']:.1f} {g}"),
+        ("autocast's bf16 LLM weight copies (without checkpointing)", f"{r['autocast_copies_gib']:.1f} {g}"),
         ("tokens per sample (one teacher-forced pass)", f"{r['sequence_tokens']}"),
         ("LLM activations per sample", f"{r['act_per_sample_gib']:.2f} {g}"),
         ("LLM activations per sample, gradient checkpointing", f"{r['act_per_sample_ckpt_gib']:.3f} {g}"),
@@ -161,11 +176,18 @@ def markdown(r: dict) -> str:
         ("FLOPs per step (batch 256), frames encoded", f"{r['step_pflops_live']:.2f} P"),
         ("FLOPs per step (batch 256), cache + checkpointing", f"{r['step_pflops_cache_ckpt']:.2f} P"),
         ("encoders' share of a step without the cache", f"{100 * r['vision_share_live']:.0f}%"),
-        ("largest micro-batch on one 80 GB GPU (cache + ckpt)", f"{r['max_micro_batch_80gb_ckpt']}"),
+        (
+            f"largest micro-batch on one {r['gpu_memory_gib']:.1f} GiB GPU (cache + ckpt)",
+            f"{r['max_micro_batch_80gb_ckpt']}",
+        ),
         (
             "est. step time at batch 256, 1 / 8 GPUs (cache + ckpt)",
             f"{r['est_step_s_1gpu_cache_ckpt']:.1f} s / {r['est_step_s_8gpu_cache_ckpt']:.1f} s "
             f"(at {r['assumed_mfu']:.0%} of {r['assumed_peak_tflops']:.0f} TFLOPS, assumed)",
+        ),
+        (
+            f"one GPU at batch {r['micro_batch']}: memory / {r['steps']} steps",
+            f"{r['micro_batch_states_plus_act_gib']:.1f} {g} / {r['est_run_h_1gpu']:.1f} h (same assumption)",
         ),
     ]
     head = f"{r['llm']} + {r['siglip']} + {r['dino']}, H={r['frames_per_sample']}"

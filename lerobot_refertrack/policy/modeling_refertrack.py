@@ -197,7 +197,8 @@ class RefertrackPolicy(PreTrainedPolicy):
     # ------------------------------------------------------------------ precision, saving, loading
     def _autocast(self, device: torch.device):
         """torch.autocast at ``config.dtype`` (bf16/fp16), a no-op at float32. Nests with lerobot-train's own."""
-        return precision_context(self.config.dtype, device)
+        cache = not (self.training and self.config.gradient_checkpointing)  # see precision_context
+        return precision_context(self.config.dtype, device, cache_weights=cache)
 
     def to_inference_dtype(self) -> RefertrackPolicy:
         """Deploy: store the LLM (all but ~2% of the trained weights) at ``config.dtype``: half its memory, no weight

@@ -23,11 +23,14 @@ def torch_dtype(name: str) -> torch.dtype:
     return _DTYPES[name]
 
 
-def precision_context(dtype: str, device: torch.device | str):
-    """torch.autocast at ``dtype`` ("bfloat16"/"float16") on ``device``'s type; a no-op at "float32"."""
+def precision_context(dtype: str, device: torch.device | str, cache_weights: bool = True):
+    """torch.autocast at ``dtype`` ("bfloat16"/"float16") on ``device``'s type; a no-op at "float32".
+
+    ``cache_weights=False`` recasts a float32 weight at each use instead of keeping its low-precision copy until the
+    context exits (with gradient checkpointing, 8 GB of bf16 LLM copies otherwise live through the backward)."""
     if dtype == "float32":
         return contextlib.nullcontext()
-    return torch.autocast(device_type=torch.device(device).type, dtype=torch_dtype(dtype))
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch_dtype(dtype), cache_enabled=cache_weights)
 
 
 def pad_to_square(images: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,7 @@ from lerobot_refertrack.bench import gpu as bench_gpu
 from lerobot_refertrack.bench.cache import CacheBenchConfig
 from lerobot_refertrack.bench.cache import run as run_cache_bench
 from lerobot_refertrack.bench.size import SizeConfig, size_table
+from lerobot_refertrack.bench.size import main as size_main
 from lerobot_refertrack.policy.base_configs import PACKAGED, base_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
@@ -44,7 +45,9 @@ def test_unknown_base_id_is_named():
         base_config("org/nope")
 
 
-def test_size_table_matches_the_paper_setup():
+def test_size_table_matches_the_paper_setup(capsys):
+    size_main([])
+    assert "FLOPs per step (batch 256), frames encoded | 7.50 P" in capsys.readouterr().out
     r = size_table(SizeConfig())
     assert r["sequence_tokens"] == 328 and r["frames_per_sample"] == 31
     assert 4.0e9 < r["trainable_params"] < 4.2e9

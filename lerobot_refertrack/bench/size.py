@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     if a.global_batch < 1 or not 0 < a.mfu <= 1 or a.gpu_memory_gib <= 0:
         p.error(f"need --global-batch >= 1, 0 < --mfu <= 1, --gpu-memory-gib > 0; got {a.global_batch}, {a.mfu}")
-    sc = SizeConfig(d.preset, a.global_batch, a.gpu_memory_gib, d.usable_fraction, d.peak_tflops, a.mfu, a.dino)
+    sc = dataclasses.replace(d, global_batch=a.global_batch, gpu_memory_gib=a.gpu_memory_gib, mfu=a.mfu, dino=a.dino)
     r = size_table(sc)
     print(json.dumps(r, indent=1) if a.json else markdown(r))
 

@@ -123,6 +123,25 @@ def test_cli_bad_arguments_exit_2(tmp_path, capsys):
     assert e.value.code == 2
 
 
+def test_cli_builds_from_a_train_config_with_overrides(setup, tmp_path, capsys):
+    tmp, src, _, cfg, _ = setup
+    base = tmp / "base"
+    conf = tmp_path / "train.json"
+    conf.write_text(json.dumps({"policy": {"type": "refertrack", "preset": "tiny", "vision_backbone": "hf"}}))
+    over = dict(
+        num_slots=K, history_len=H, image_size=IMG, fine_grid=4, catalog_appearance="none", aux_attribute_loss_weight=0
+    )
+    over |= dict(freeze_vision_encoders="true", siglip_name_or_path=base / "siglip", dino_name_or_path=base / "dino")
+    out = tmp_path / "cli_cache"
+    args = ["--dataset-root", str(src), "--output", str(out), "--config-path", str(conf), "--num-workers", "0"]
+    main(args + [f"--policy.{k}={v}" for k, v in over.items()])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["num_frames"] == summary["encoded_now"] > 0
+    np.testing.assert_array_equal(
+        np.load(out / FEATURES_DIR / FINE_FILE), np.load(tmp / "cache" / FEATURES_DIR / FINE_FILE)
+    )
+
+
 def test_lerobot_train_on_the_cache_bf16_checkpointed(setup):
     """lerobot-train reads the cache (no frames), with --policy.dtype=bfloat16 and gradient checkpointing; the
     checkpoint takes live frames at inference."""

@@ -110,7 +110,7 @@ def train_batch(policy, b: int, gc: GpuBenchConfig, cached: bool, gen: torch.Gen
         schema.CATALOG_VALID_KEY: valid.view(b, h, k),
         schema.TARGET_SLOT_KEY: torch.zeros(b, 1, dtype=torch.long),
         schema.TARGET_BOX_KEY: boxes.view(b, h, k, 4)[:, :, 0],
-        schema.ACTION_KEY: 0.3 * torch.randn(b, cfg.num_waypoints, 3, generator=gen),
+        schema.ACTION_KEY: 0.3 * torch.randn(b, cfg.num_commands, 3, generator=gen),
         "observation.language.tokens": torch.randint(0, 100, (b, cfg.max_instruction_tokens), generator=gen),
         "observation.language.attention_mask": torch.ones(b, cfg.max_instruction_tokens, dtype=torch.long),
     }

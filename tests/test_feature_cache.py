@@ -15,6 +15,7 @@ import pytest
 import torch
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.processor import PolicyProcessorPipeline
 from torch.utils.data import default_collate
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -189,14 +190,10 @@ def test_lerobot_train_on_the_cache_bf16_checkpointed(setup):
     assert saved["dtype"] == "bfloat16" and saved["gradient_checkpointing"] is True
     assert schema.IMAGE_KEY in saved["input_features"] and FEATURE_ROW_KEY not in saved["input_features"]
     policy = RefertrackPolicy.from_pretrained(ckpt)
+    pre = PolicyProcessorPipeline.from_pretrained(ckpt, "policy_preprocessor.json")
+    assert any(type(st).__name__ == "FeatureCacheProcessorStep" for st in pre.steps)  # passes live frames through
     policy.reset()
-    frames = _batch(src, cfg, [5])
-    act = policy.select_action(
-        {
-            schema.IMAGE_KEY: frames[schema.IMAGE_KEY][:, -1],
-            schema.CATALOG_BOXES_KEY: frames[schema.CATALOG_BOXES_KEY][:, -1],
-            schema.CATALOG_VALID_KEY: frames[schema.CATALOG_VALID_KEY][:, -1],
-            schema.TASK_KEY: frames[schema.TASK_KEY],
-        }
-    )
+    frame = LeRobotDataset("local/x", root=src, video_backend="pyav")[5]  # one live frame, the dataset's layout
+    obs = {k: frame[k] for k in (schema.IMAGE_KEY, schema.CATALOG_BOXES_KEY, schema.CATALOG_VALID_KEY)}
+    act = policy.select_action(pre({**obs, schema.TASK_KEY: frame[schema.TASK_KEY]}))
     assert act.shape == (1, 3) and torch.isfinite(act).all()

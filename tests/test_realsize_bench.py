@@ -47,11 +47,11 @@ def test_unknown_base_id_is_named():
 
 def test_size_table_matches_the_paper_setup(capsys):
     size_main([])
-    assert "FLOPs per step (batch 256), frames encoded | 7.50 P" in capsys.readouterr().out
+    assert "FLOPs per step (batch 256), frames encoded | 7.64 P" in capsys.readouterr().out
     r = size_table(SizeConfig())
-    assert r["sequence_tokens"] == 328 and r["frames_per_sample"] == 31
+    assert r["sequence_tokens"] == 334 and r["frames_per_sample"] == 32  # the paper's H=31 history + the current
     assert 4.0e9 < r["trainable_params"] < 4.2e9
-    assert 7.0 < r["step_pflops_live"] < 8.0  # ~7.5e15 FLOPs a step at batch 256 when every frame is encoded
+    assert 7.0 < r["step_pflops_live"] < 8.0  # ~7.6e15 FLOPs a step at batch 256 when every frame is encoded
     assert r["vision_share_live"] > 0.6 and r["step_pflops_cache_ckpt"] < r["step_pflops_live"] / 2
     assert r["act_per_sample_ckpt_gib"] < r["act_per_sample_gib"] / 5
     assert 60 < r["states_gib"] < 80 and r["max_micro_batch_80gb_ckpt"] >= 1

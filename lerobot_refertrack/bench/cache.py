@@ -29,7 +29,7 @@ from lerobot_refertrack import schema
 class CacheBenchConfig:
     image_size: int = 384  # frame side (the paper's)
     num_slots: int = 20  # K (the paper's)
-    history_len: int = 31  # H (the paper's)
+    history_len: int = 32  # frames per window: the paper's H=31 history frames + the current one
     episodes: int = 3  # synthetic episodes written
     frames_per_episode: int = 40  # frames per episode
     batch_size: int = 4  # training batch

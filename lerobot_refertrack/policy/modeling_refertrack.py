@@ -111,7 +111,10 @@ def build_llm(config: RefertrackConfig, vocab_size: int) -> nn.Module:
         cfg._attn_implementation = config.attn_implementation
         llm = Qwen3ForCausalLM(cfg).to(llm_dtype(config))
     rows = llm.get_input_embeddings().weight.shape[0]
-    if rows < vocab_size or (config.token_vocabulary == "reference" and rows != vocab_size):
+    # random base weights come with the offline word-level tokenizer: keep the base vocabulary's rows (the size of
+    # the real model, 240 rows more than "reference" resizes to) instead of shrinking to that tokenizer
+    exact = config.token_vocabulary == "reference" and config.base_weights == "pretrained"
+    if rows < vocab_size or (exact and rows != vocab_size):
         llm.resize_token_embeddings(vocab_size)
     return llm
 

@@ -104,6 +104,9 @@ def test_mismatched_policy_and_incomplete_cache_are_refused(setup):
     other = dataclasses.replace(cfg, fine_grid=2, coarse_grid=1)
     with pytest.raises(ValueError, match="other settings"):
         cache_features(CacheConfig(str(src), str(out), other, batch_size=5, num_workers=0))
+    padded = dataclasses.replace(cfg, frame_padding="center" if cfg.frame_padding == "corner" else "corner")
+    with pytest.raises(ValueError, match="other settings"):  # how frames are padded changes the features too
+        cache_features(CacheConfig(str(src), str(out), padded, batch_size=5, num_workers=0))
     step_cfg = dataclasses.replace(other, feature_cache=str(out / FEATURES_DIR))
     pre = make_refertrack_pre_post_processors(step_cfg)[0]
     with pytest.raises(ValueError, match="fine_grid"):

@@ -45,6 +45,11 @@ def cache_fingerprint(config: RefertrackConfig) -> dict[str, Any]:
         "siglip_image_std": list(config.siglip_image_std),
         "dino_image_mean": list(config.dino_image_mean),
         "dino_image_std": list(config.dino_image_std),
+        # how frames become the grid (issue 12's reference switches)
+        "vision_fusion": config.vision_fusion,
+        "frame_padding": config.frame_padding,
+        "resize_mode": config.resize_mode,
+        "tiny_dino_family": config.tiny_dino_family,
     }
 
 

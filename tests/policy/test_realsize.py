@@ -197,3 +197,20 @@ def test_paper_class_build_loads_offline_with_only_the_encoders(tmp_path):
     ids = pre(dict(_observations(1)[0]))["observation.language.tokens"]
     expected, _ = encode_instructions(policy.tokenizer, [INSTRUCTIONS[0]], cfg.max_instruction_tokens)
     assert torch.equal(ids, expected) and (expected != policy.tokenizer.pad_token_id).any()
+
+
+def test_checkpointed_bf16_training_does_not_cache_weight_copies():
+    """With checkpointing, autocast's weight cache is off in training (no bf16 LLM copy lives through the backward);
+    at inference it stays on."""
+    policy = RefertrackPolicy(
+        tiny_config(num_slots=K, history_len=H, num_waypoints=M, dtype="bfloat16", gradient_checkpointing=True)
+    )
+    seen = []
+    policy.llm.model.register_forward_pre_hook(lambda *a: seen.append(torch.is_autocast_cache_enabled()))
+    policy.train().forward(_batch())
+    policy.eval().reset()
+    ep = episode(0, 1, 2, K)
+    policy.select_action(
+        {schema.IMAGE_KEY: ep["images"][0], schema.CATALOG_BOXES_KEY: ep["boxes"][0], schema.TASK_KEY: INSTRUCTIONS}
+    )
+    assert seen[0] is False and seen[-1] is True

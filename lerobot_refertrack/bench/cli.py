@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data,refer,serve,detector} [args...]``: runs ``bench.<name>.main(argv)``."""
+"""``refertrack-bench {policy,sim,data,refer,serve,detector,size,cache,gpu} [args...]``: runs ``bench.<name>.main``."""
 
 from __future__ import annotations
 
@@ -12,6 +12,9 @@ BENCHES = {
     "refer": "a checkpoint's refer accuracy on a dataset, with and without the TVBI history, by catalog case",
     "serve": "refertrack-serve under load and faults on loopback: latency, stale drops, errors, memory",
     "detector": "a pixel detector's recall and precision on held-out evt_track renders",
+    "size": "memory and FLOPs of a training step at real size, computed from the configs (nothing run)",
+    "cache": "training samples/s with and without the frozen-feature cache, paper-class dimensions, tiny ViTs",
+    "gpu": "the paper preset, random weights, bf16: streaming latency, training step, peak memory (any device)",
 }
 
 

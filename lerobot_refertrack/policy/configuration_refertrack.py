@@ -296,7 +296,7 @@ class RefertrackConfig(PreTrainedConfig):
     scheduler_decay_lr_ratio: float = 0.1  # final lr as a fraction of each group's peak
 
     # --- deployment (ours) ---
-    detector: str = "none"  # catalog from pixels when absent: "none" (must arrive), "hog", "yolo_evt", "yolo[:<w>[@px]]"
+    detector: str = "none"  # catalog from pixels if absent: "none" (must arrive), "hog", "yolo_evt", "yolo[:<w>[@px]]"
 
     # --- inference (bench switches) ---
     use_kv_cache: bool = True  # pass 2 feeds only the 3 new tokens on pass 1's cache; False = full recompute

@@ -13,10 +13,13 @@ is filled from ``data/tiny_vocab.txt``), so a checkpoint reloads it offline.
 
 from __future__ import annotations
 
+import logging
+import re
 from functools import lru_cache
 from importlib import resources
 
 import torch
+from tokenizers.models import WordLevel
 
 from lerobot_refertrack import schema
 
@@ -25,6 +28,7 @@ VIS_OPEN, VIS_CLOSE = "<vis>", "</vis>"
 REFER_OPEN, REFER_CLOSE = "<reasoning_refer>", "</reasoning_refer>"
 ACT = "<act>"
 UNK, PAD = "[UNK]", "[PAD]"
+logger = logging.getLogger(__name__)
 
 
 VOCABULARIES = ("reference", "ours")
@@ -60,7 +64,6 @@ def default_tiny_vocab() -> list[str]:
 
 def _tiny_tokenizer(vocab: tuple[str, ...]):
     from tokenizers import Tokenizer, normalizers, pre_tokenizers
-    from tokenizers.models import WordLevel
     from transformers import PreTrainedTokenizerFast
 
     words = [PAD, UNK] + [w for w in vocab if w not in (PAD, UNK)]
@@ -107,6 +110,7 @@ def encode_instructions(tokenizer, texts: list[str], max_tokens: int) -> tuple[t
     """Left-padded ids (B, max_tokens) int64 and mask (B, max_tokens) int64. Too long -> ValueError."""
     if isinstance(texts, str):
         texts = [texts]
+    texts = canonical_instructions(tokenizer, list(texts))  # the tiny tokenizer: everyday words onto its vocabulary
     out = tokenizer(list(texts), add_special_tokens=False)
     for text, ids in zip(texts, out["input_ids"]):
         if len(ids) > max_tokens:
@@ -121,3 +125,77 @@ def encode_instructions(tokenizer, texts: list[str], max_tokens: int) -> tuple[t
             ids_t[b, max_tokens - len(ids) :] = torch.tensor(ids, dtype=torch.long)
             mask_t[b, max_tokens - len(ids) :] = 1
     return ids_t, mask_t
+
+
+# -- unknown words of the word-level tokenizer ---------------------------------------------------------------------
+_WORD = re.compile(r"[a-z0-9]+(?:['-][a-z0-9]+)*")
+_INFLECTIONS = ("'s", "es", "s", "ing", "ed")  # suffixes tried, in order, when a word is not in the vocabulary
+
+
+@lru_cache(maxsize=1)
+def tiny_synonyms() -> tuple[tuple[re.Pattern, str], ...]:
+    """The packaged ``data/tiny_synonyms.txt`` as (whole-word pattern, replacement), the longest phrase first."""
+    text = resources.files("lerobot_refertrack.policy").joinpath("data/tiny_synonyms.txt").read_text()
+    rules = []
+    for n, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        if "->" not in line:
+            raise ValueError(f"tiny_synonyms.txt line {n}: expected 'word -> replacement', got {line!r}")
+        key, value = (part.strip().lower() for part in line.split("->", 1))
+        rules.append((key, value))
+    rules.sort(key=lambda r: -len(r[0]))
+    return tuple((re.compile(rf"(?<![\w'-]){re.escape(k)}(?![\w'-])"), v) for k, v in rules)
+
+
+def is_word_level(tokenizer) -> bool:
+    """Whether ``tokenizer`` is the tiny word-level one (the only kind with unknown words)."""
+    return isinstance(getattr(getattr(tokenizer, "backend_tokenizer", None), "model", None), WordLevel)
+
+
+def canonical_text(text: str, vocab: set[str] | dict) -> tuple[str, list[str]]:
+    """Lower-cased ``text`` with everyday words mapped onto the tiny vocabulary; returns it and the words still unknown.
+
+    First the synonym phrases (``tiny_synonyms``: also words of the vocabulary that the instruction generator never
+    writes, such as ``woman`` or ``grey``, whose embeddings would stay untrained), then, for a word still not in
+    ``vocab``, a known word left after dropping one inflection (``'s``, ``es``, ``s``, ``ing``, ``ed``). No synonym is a
+    word the generator writes (tested), so every generated instruction tokenizes exactly as before.
+    """
+    out = text.lower()
+    for pattern, value in tiny_synonyms():
+        out = pattern.sub(value, out)
+    unknown: list[str] = []
+
+    def fix(m: re.Match) -> str:
+        word = m.group(0)
+        parts = [p for p in re.split(r"(['-])", word) if p]
+        if all(p in vocab or p in "'-" for p in parts):
+            return word
+        for suffix in _INFLECTIONS:
+            stem = word[: -len(suffix)]
+            if word.endswith(suffix) and len(stem) > 1 and stem in vocab:
+                return stem
+        unknown.extend(p for p in parts if p not in vocab and p not in "'-")
+        return word
+
+    return _WORD.sub(fix, out), unknown
+
+
+_WARNED: set[str] = set()
+
+
+def canonical_instructions(tokenizer, texts: list[str]) -> list[str]:
+    """``texts`` through ``canonical_text`` when ``tokenizer`` is word-level (else unchanged). A word that stays
+    unknown becomes ``[UNK]``; it is logged once per word, never silently."""
+    if not is_word_level(tokenizer):
+        return list(texts)
+    vocab = tokenizer.get_vocab()
+    out = []
+    for text in texts:
+        fixed, unknown = canonical_text(text, vocab)
+        new = sorted(set(unknown) - _WARNED)
+        if new:
+            _WARNED.update(new)
+            logger.warning("instruction words %s are not in the tiny vocabulary: each becomes %s (%r)", new, UNK, text)
+        out.append(fixed)
+    return out

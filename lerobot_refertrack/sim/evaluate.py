@@ -25,6 +25,8 @@ from lerobot_refertrack.sim.metrics import BenchResult, aggregate, format_table
 
 NEW_ROLLOUT_OPTION = "lerobot_new_rollout"  # lerobot.envs.utils.NEW_ROLLOUT_OPTION (kept here to stay torch-free)
 ActFn = Callable[[dict, "object"], np.ndarray]  # (batched obs, vector env) -> (B, 3) actions
+ResetHook = Callable[[list[int], dict, "object"], None]  # (reset seeds, batched obs, vector env)
+StepHook = Callable[[dict, np.ndarray, np.ndarray], None]  # (vector info, done before the step, done after it)
 
 
 def collect_finals(vec, start_seed: int, n_episodes: int) -> list[dict]:
@@ -40,16 +42,34 @@ def collect_finals(vec, start_seed: int, n_episodes: int) -> list[dict]:
     return [wanted[s] for s in sorted(wanted)]
 
 
-def run_callable(vec, act: ActFn, n_episodes: int, start_seed: int = 0) -> list[dict]:
-    """Runs ``n_episodes`` in batches over the vector env with a numpy controller; returns their final infos."""
+def run_callable(
+    vec,
+    act: ActFn,
+    n_episodes: int,
+    start_seed: int = 0,
+    on_reset: ResetHook | None = None,
+    on_step: StepHook | None = None,
+) -> list[dict]:
+    """Runs ``n_episodes`` in batches over the vector env with a numpy controller; returns their final infos.
+
+    ``on_reset(seeds, obs, vec)`` runs after each batch's reset and ``on_step(info, done_before, done_now)`` after each
+    vector step (``done_before``: the sub-envs already finished before it, whose transitions are replays), so an
+    evaluator can record per-step facts without a loop of its own. A batch past ``n_episodes`` still runs its
+    ``num_envs`` seeds; only the first ``n_episodes`` are returned.
+    """
     n_envs = vec.num_envs
     for b in tqdm(range(0, n_episodes, n_envs), desc="episodes", leave=False):
         seeds = [start_seed + b + i for i in range(n_envs)]
         obs, _ = vec.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
+        if on_reset is not None:
+            on_reset(seeds, obs, vec)
         done = np.zeros(n_envs, dtype=bool)
         while not done.all():
-            obs, _, term, trunc, _ = vec.step(act(obs, vec))
+            obs, _, term, trunc, info = vec.step(act(obs, vec))
+            before = done.copy()
             done |= term | trunc
+            if on_step is not None:
+                on_step(info, before, done.copy())
     return collect_finals(vec, start_seed, n_episodes)
 
 

@@ -1,0 +1,140 @@
+"""Baselines evaluated by the same loop as the policy (``refertrack-bench eval``): zero action (the floor), a
+central-box servo, IBVS (``ibvs.py``) and the oracle expert (the ceiling).
+
+Each is a per-episode controller on one ``evt_track`` env, through the env's public seams only: its observation (the
+catalog) and ``env.unwrapped.sim_state()`` (the oracle every step; IBVS only for the target's first-frame box)::
+
+    ctrl = make_baseline("ibvs")
+    ctrl.reset(obs, env)                 # at every episode start
+    action, slot = ctrl.act(obs, env)    # (3,) float32 [vx, vy, wz]; the catalog row followed (K: none; None: n/a)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from lerobot_refertrack.baselines.ibvs import IBVSConfig, IBVSFollower, ibvs_command, iou
+
+MATCH_IOU = 0.5  # a catalog row is the target's when it overlaps the target's ground-truth box at least this much
+
+
+def catalog_of(obs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(boxes (K, 4), valid (K,), track_id (K,)) of one env observation."""
+    return (
+        np.asarray(obs["catalog.boxes"], dtype=np.float64).reshape(-1, 4),
+        np.asarray(obs["catalog.valid"]),
+        np.asarray(obs["catalog.track_id"]).astype(np.int64),
+    )
+
+
+def gt_target_box(state) -> np.ndarray | None:
+    """The target's ground-truth box (normalized xyxy) in the frame of ``state`` (a ``SimState``), or None."""
+    det = state.detections
+    k = det.target_index
+    if k is None:
+        return None
+    w, h = det.image_wh
+    return np.asarray(det.boxes_px[k], dtype=np.float64) / np.array([w, h, w, h], dtype=np.float64)
+
+
+def gt_person_boxes(state) -> list[tuple[bool, np.ndarray]]:
+    """(is_target, normalized box) of every visible person of the frame of ``state``."""
+    det = state.detections
+    w, h = det.image_wh
+    scale = np.array([w, h, w, h], dtype=np.float64)
+    return [(bool(t), np.asarray(b, dtype=np.float64) / scale) for b, t in zip(det.boxes_px, det.is_target)]
+
+
+def slot_identity(box: np.ndarray, state, min_iou: float = MATCH_IOU) -> str:
+    """Who a catalog box is: ``"target"``, ``"distractor"`` or ``"none"`` (no visible person overlaps it enough)."""
+    best, who = min_iou, "none"
+    for is_target, gt in gt_person_boxes(state):
+        v = iou(box, gt)
+        if v >= best:
+            best, who = v, "target" if is_target else "distractor"
+    return who
+
+
+def gt_target_slot(obs: dict, state, min_iou: float = MATCH_IOU) -> int:
+    """The catalog row of ``obs`` that is the target (best IoU with its ground-truth box), or K."""
+    boxes, valid, _ = catalog_of(obs)
+    tgt = gt_target_box(state)
+    best, slot = min_iou, len(valid)
+    if tgt is None:
+        return slot
+    for k in np.flatnonzero(valid > 0):
+        v = iou(boxes[k], tgt)
+        if v >= best:
+            best, slot = v, int(k)
+    return slot
+
+
+class ZeroAction:
+    """The floor: never moves."""
+
+    def reset(self, obs: dict, env) -> None:
+        pass
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
+        return np.zeros(3, dtype=np.float32), None
+
+
+class CentralServo:
+    """Servos (the IBVS law) on whichever box is most central this frame: position, no identity."""
+
+    def __init__(self, config: IBVSConfig | None = None) -> None:
+        self.config = config or IBVSConfig()
+
+    def reset(self, obs: dict, env) -> None:
+        pass
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
+        boxes, valid, _ = catalog_of(obs)
+        rows = np.flatnonzero(valid > 0)
+        rows = rows[boxes[rows, 3] > boxes[rows, 1]]
+        if rows.size == 0:
+            return np.zeros(3, dtype=np.float32), len(valid)
+        u = 0.5 * (boxes[rows, 0] + boxes[rows, 2])
+        k = int(rows[np.argmin(np.abs(u - 0.5))])
+        return ibvs_command(boxes[k], self.config), k
+
+
+class IBVS:
+    """IBVS given the target's first-frame box (ground truth, as classical trackers are), then its track id."""
+
+    def __init__(self, config: IBVSConfig | None = None) -> None:
+        self.follower = IBVSFollower(config)
+
+    def reset(self, obs: dict, env) -> None:
+        self.follower.reset(gt_target_box(env.unwrapped.sim_state()), *catalog_of(obs))
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
+        return self.follower.act(*catalog_of(obs))
+
+
+class Oracle:
+    """The ceiling: the oracle expert on the simulator state; it "refers" to the target's row by definition."""
+
+    def __init__(self) -> None:
+        from lerobot_refertrack.expert.oracle import OracleExpert
+
+        self.expert = OracleExpert()
+
+    def reset(self, obs: dict, env) -> None:
+        self.expert.reset()
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
+        state = env.unwrapped.sim_state()
+        return self.expert.act(state), gt_target_slot(obs, state)
+
+
+BASELINES: dict[str, Callable[[], object]] = {"zero": ZeroAction, "servo": CentralServo, "ibvs": IBVS, "oracle": Oracle}
+
+
+def make_baseline(name: str):
+    """A fresh controller of the baseline ``name`` (one of ``BASELINES``)."""
+    if name not in BASELINES:
+        raise ValueError(f"unknown baseline {name!r}; expected one of {sorted(BASELINES)}")
+    return BASELINES[name]()

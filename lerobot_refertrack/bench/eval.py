@@ -1,0 +1,457 @@
+"""``refertrack-bench eval``: the results table from one command, every method through the same episode loop.
+
+Methods are checkpoints (a saved refertrack policy directory, optionally ``label=path``) and baselines by name
+(``zero``, ``servo``, ``ibvs``, ``oracle``: ``lerobot_refertrack.baselines``). Each runs the packaged val suite of
+each split through ``sim.evaluate.run_callable`` (one vector env, the sim's own end-of-episode metrics), with hooks
+that record, per step, who the method referred to (its catalog row matched against the ground-truth boxes of the
+frame). One output folder receives:
+
+- ``table.md``: SR / TR / CR per split and method, with the episode count and the standard error of SR, and the
+  failure breakdown per method (``failure_kind``: collision, never acquired, identity switch, lost);
+- ``sr.png``: a bar chart of SR per split and method, with the standard error as error bars;
+- ``episodes.jsonl``: one line per episode (method, split, seed, instruction, SR / TR / CR, end reason, steps,
+  referral counts, longest run on a distractor, failure kind);
+- ``videos/<method>/<split>_<seed>.{mp4,png}``: the first episodes of each split, the catalog drawn and the referred
+  row highlighted.
+
+    refertrack-bench eval --methods zero,servo,ibvs,oracle,tiny=outputs/train/tiny/checkpoints/last/pretrained_model \\
+        --splits STT,DT,AT --n-episodes 100 --image-size 128 --detector sim --out outputs/bench_eval
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_refertrack.baselines import BASELINES, catalog_of, make_baseline, slot_identity
+from lerobot_refertrack.bench.human_instructions import human_instruction
+from lerobot_refertrack.sim.episodes import SPLITS
+from lerobot_refertrack.sim.evaluate import run_callable
+from lerobot_refertrack.sim.metrics import BenchResult, aggregate
+
+INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
+FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost")
+
+
+@dataclass
+class EvalConfig:
+    methods: list[str] = field(default_factory=lambda: ["zero", "ibvs", "oracle"])  # names or [label=]paths
+    splits: list[str] = field(default_factory=lambda: list(SPLITS))
+    n_episodes: int = 100  # per split (the val suites hold 100)
+    start_seed: int = 0  # suite episode of the first seed
+    image_size: int = 128  # camera side in pixels (the CPU setups use 128)
+    num_slots: int = 8  # K catalog rows for the baselines (a checkpoint's own K wins for it)
+    detector: str = "sim"  # "gt", "sim" (the noisy detector + ByteTrack of the data) or "module:attr"
+    instructions: str = "train"  # one of INSTRUCTION_SETS
+    episode_length: int = 300  # step cap (EVT-Bench: 300; shorter for smoke runs)
+    batch_size: int = 2  # sub-envs of the vector env
+    device: str = "cpu"  # torch device of the checkpoints
+    switch_steps: int = 10  # identity switch: referring to a distractor for more than this many consecutive steps
+    videos: int = 1  # episodes drawn per split and method (the first seeds)
+    out: str = "outputs/bench_eval"
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.splits if s not in SPLITS]
+        if bad or not self.splits:
+            raise ValueError(f"unknown splits {bad or self.splits}; expected a non-empty subset of {SPLITS}")
+        if self.instructions not in INSTRUCTION_SETS:
+            raise ValueError(f"unknown instruction set {self.instructions!r}; expected one of {INSTRUCTION_SETS}")
+        if not self.methods:
+            raise ValueError("need at least one method (a baseline name or a checkpoint path)")
+        for name, v in (
+            ("n_episodes", self.n_episodes),
+            ("batch_size", self.batch_size),
+            ("num_slots", self.num_slots),
+        ):
+            if v < 1:
+                raise ValueError(f"{name} must be >= 1, got {v}")
+        if self.switch_steps < 1 or self.videos < 0 or self.episode_length < 1:
+            raise ValueError(
+                f"need switch_steps >= 1, videos >= 0, episode_length >= 1; got {self.switch_steps}, "
+                f"{self.videos}, {self.episode_length}"
+            )
+
+
+def parse_method(spec: str) -> tuple[str, str]:
+    """``"ibvs"`` -> (ibvs, ibvs); ``"tiny=path"`` -> (tiny, path); ``"path"`` -> (the folder's name, path)."""
+    label, _, target = spec.partition("=") if "=" in spec else ("", "", spec)
+    target = target.strip()
+    if target in BASELINES:
+        return (label or target), target
+    path = Path(target)
+    if not (path / "config.json").is_file():
+        raise ValueError(
+            f"method {spec!r} is neither a baseline ({', '.join(sorted(BASELINES))}) nor a saved policy directory "
+            f"(no {path / 'config.json'})"
+        )
+    name = label or (path.parent.parent.name if path.name == "pretrained_model" else path.name)
+    return name, str(path)
+
+
+def failure_kind(final: dict, ever_followed: bool, max_distractor_run: int, switch_steps: int) -> str | None:
+    """Why an episode failed (None when it succeeded), in this order: the end reason was a collision; the robot never
+    followed the target for one step (never acquired); it referred to a distractor for more than ``switch_steps``
+    consecutive steps (identity switch); otherwise it lost the target (lost, or not following at the step cap)."""
+    if float(final["sr"]) > 0:
+        return None
+    if final.get("end_reason") == "collision":
+        return "collision"
+    if not ever_followed:
+        return "never_acquired"
+    if max_distractor_run > switch_steps:
+        return "identity_switch"
+    return "lost"
+
+
+def sr_standard_error(result: BenchResult) -> float:
+    """The standard error of SR in points: sqrt(p (1 - p) / n) * 100."""
+    p = result.sr / 100.0
+    return 100.0 * math.sqrt(max(p * (1.0 - p), 0.0) / result.episodes)
+
+
+@dataclass
+class EpisodeLog:
+    """What the hooks record of one episode of one sub-env."""
+
+    seed: int
+    instruction: str
+    steps: int = 0
+    referred_target: int = 0  # steps whose referred row is the target
+    referred_distractor: int = 0  # steps whose referred row is another person
+    referred_none: int = 0  # steps referring to <NO_EXIST>, a false positive or nothing
+    distractor_run: int = 0  # the current run of distractor steps
+    max_distractor_run: int = 0
+    first_following_step: int | None = None  # 1-based step of the first following step
+    done: bool = False  # the episode ended: later transitions of its sub-env are frozen replays
+    frames: list = field(default_factory=list)  # drawn frames, for the video episodes only
+
+    def refer(self, who: str) -> None:
+        self.steps += 1
+        if who == "target":
+            self.referred_target += 1
+        elif who == "distractor":
+            self.referred_distractor += 1
+        else:
+            self.referred_none += 1
+        self.distractor_run = self.distractor_run + 1 if who == "distractor" else 0
+        self.max_distractor_run = max(self.max_distractor_run, self.distractor_run)
+
+
+class Recorder:
+    """The hooks of ``run_callable`` for one method on one split: instructions, referral, following, videos, bar."""
+
+    def __init__(self, method, split: str, config: EvalConfig, n_episodes: int, bar: tqdm) -> None:
+        self.method, self.split, self.config, self.bar = method, split, config, bar
+        self.video_seeds = set(range(config.start_seed, config.start_seed + config.videos))
+        self.logs: dict[int, EpisodeLog] = {}
+        self.active: list[EpisodeLog] = []
+        self.successes = 0
+        self.finished = 0
+        self.n_episodes = n_episodes
+
+    def instruction(self, env, seed: int) -> str:
+        u = env.unwrapped
+        if self.config.instructions != "human":
+            return str(u.task_description)  # the env's phrasing set (train or heldout)
+        named = tuple(getattr(u.episode, "named_attributes", ()))
+        return human_instruction(dict(u.sim_state().target.attributes), named, seed)
+
+    def on_reset(self, seeds: list[int], obs: dict, vec) -> None:
+        self.active = []
+        for i, seed in enumerate(seeds):
+            log = EpisodeLog(seed=seed, instruction=self.instruction(vec.envs[i], seed))
+            self.active.append(log)
+            if seed < self.config.start_seed + self.n_episodes:
+                self.logs[seed] = log
+        self.method.reset(obs, vec, [log.instruction for log in self.active])
+
+    def act(self, obs: dict, vec) -> np.ndarray:
+        actions, slots = self.method.act(obs, vec, [log.instruction for log in self.active])
+        for i, log in enumerate(self.active):
+            if log.done:  # a frozen replay
+                continue
+            one = {k: v[i] for k, v in obs.items() if k != "pixels"}
+            boxes, valid, _ = catalog_of(one)
+            slot = slots[i]
+            if slot is None or slot >= len(valid) or valid[slot] <= 0:
+                who = "none"
+            else:
+                who = slot_identity(boxes[slot], vec.envs[i].unwrapped.sim_state())
+            log.refer(who)
+            if log.seed in self.video_seeds:
+                from lerobot_refertrack.perception.draw import draw_catalog
+
+                frame = obs["pixels"]["front"][i]
+                log.frames.append(
+                    draw_catalog(frame, boxes, valid, None if slot is None else int(slot), log.instruction)
+                )
+        return actions
+
+    def on_step(self, info: dict, before: np.ndarray, now: np.ndarray) -> None:
+        following = np.asarray(info.get("following", np.zeros(len(now), bool)))
+        final = info.get("final_info", {})  # SAME_STEP autoreset: the last step's info of the sub-envs that ended
+        for i, log in enumerate(self.active):
+            if before[i]:
+                continue
+            if bool(following[i]) and log.first_following_step is None:
+                log.first_following_step = log.steps
+            if now[i]:
+                if log.seed in self.video_seeds and log.frames:
+                    self.write_video(log)
+                log.done, log.frames = True, []
+                if log.seed in self.logs:
+                    sr = final.get("sr")
+                    self.successes += int(sr is not None and float(np.asarray(sr)[i]) > 0)
+                    self.finished += 1
+                    self.bar.update(1)
+                    self.bar.set_postfix(sr=f"{100.0 * self.successes / self.finished:.1f}")
+
+    def write_video(self, log: EpisodeLog) -> None:
+        from lerobot_refertrack.demo import write_outputs
+
+        folder = Path(self.config.out) / "videos" / self.method.name
+        write_outputs(log.frames, folder, f"{self.split}_{log.seed}")
+
+
+class BaselineMethod:
+    """One baseline controller per sub-env (a SyncVectorEnv: the controllers read ``vec.envs[i]``)."""
+
+    def __init__(self, name: str, baseline: str) -> None:
+        self.name, self.baseline = name, baseline
+        self.controllers: list = []
+
+    @staticmethod
+    def _one(obs: dict, i: int) -> dict:
+        return {k: (v[i] if not isinstance(v, dict) else {c: x[i] for c, x in v.items()}) for k, v in obs.items()}
+
+    def reset(self, obs: dict, vec, tasks: list[str]) -> None:
+        self.controllers = [make_baseline(self.baseline) for _ in range(vec.num_envs)]
+        for i, c in enumerate(self.controllers):
+            c.reset(self._one(obs, i), vec.envs[i])
+
+    def act(self, obs: dict, vec, tasks: list[str]) -> tuple[np.ndarray, list[int | None]]:
+        out = [c.act(self._one(obs, i), vec.envs[i]) for i, c in enumerate(self.controllers)]
+        return np.stack([a for a, _ in out]).astype(np.float32), [s for _, s in out]
+
+
+class PolicyMethod:
+    """A saved refertrack policy, batched over the sub-envs (``rollout.PolicyRunner``)."""
+
+    def __init__(self, name: str, path: str, device: str) -> None:
+        from lerobot_refertrack.rollout import PolicyRunner
+
+        self.name, self.path = name, path
+        self.runner = PolicyRunner(path, device)
+
+    def reset(self, obs: dict, vec, tasks: list[str]) -> None:
+        self.runner.reset()
+
+    def act(self, obs: dict, vec, tasks: list[str]) -> tuple[np.ndarray, list[int | None]]:
+        actions, slots = self.runner.act(obs, tasks)
+        return actions, [int(s) for s in slots]
+
+
+def make_method(spec: str, device: str):
+    name, target = parse_method(spec)
+    return BaselineMethod(name, target) if target in BASELINES else PolicyMethod(name, target, device)
+
+
+def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
+    """Every episode of ``split`` for ``method``: final infos joined with the recorded per-step facts."""
+    from lerobot_refertrack.sim.config import EvtTrackEnvConfig
+
+    num_slots = method.runner.num_slots if isinstance(method, PolicyMethod) else config.num_slots
+    env_cfg = EvtTrackEnvConfig(
+        task=split,
+        image_size=config.image_size,
+        num_slots=num_slots,
+        detector=config.detector,
+        phrasing="heldout" if config.instructions == "heldout" else "train",
+        episode_length=config.episode_length,
+        render_mode=None,
+    )
+    vec = env_cfg.create_envs(config.batch_size)[env_cfg.type][0]
+    bar = tqdm(total=config.n_episodes, desc=f"{method.name} {split}", unit="ep")
+    rec = Recorder(method, split, config, config.n_episodes, bar)
+    try:
+        finals = run_callable(vec, rec.act, config.n_episodes, config.start_seed, rec.on_reset, rec.on_step)
+    finally:
+        bar.close()
+        vec.close()
+    rows = []
+    for f in finals:
+        log = rec.logs[f["seed"]]
+        row = {
+            "method": method.name,
+            "split": split,
+            "seed": f["seed"],
+            "instruction": log.instruction,
+            "sr": float(f["sr"]),
+            "tr": float(f["tr"]),
+            "cr": float(f["cr"]),
+            "end_reason": f.get("end_reason"),
+            "steps": int(f["steps"]),
+            "referred_target": log.referred_target,
+            "referred_distractor": log.referred_distractor,
+            "referred_none": log.referred_none,
+            "max_distractor_run": log.max_distractor_run,
+            "first_following_step": log.first_following_step,
+        }
+        row["failure"] = failure_kind(
+            f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps
+        )
+        rows.append(row)
+    return rows
+
+
+def results_table(rows: list[dict], config: EvalConfig) -> str:
+    """The Markdown of ``table.md``: SR (± s.e.) / TR / CR per split, then the failure breakdown."""
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    splits = [s for s in SPLITS if any(r["split"] == s for r in rows)]
+    lines = [
+        f"Val suites, {config.image_size} px, detector `{config.detector}`, instructions `{config.instructions}`, "
+        f"step cap {config.episode_length}. SR ± its standard error / TR / CR in %; n = episodes per cell.",
+        "",
+        "| Method | " + " | ".join(f"{s} (SR ± s.e. / TR / CR)" for s in splits) + " |",
+        "|---|" + "---|" * len(splits),
+    ]
+    for m in methods:
+        cells = []
+        for s in splits:
+            sel = [r for r in rows if r["method"] == m and r["split"] == s]
+            if not sel:
+                cells.append("-")
+                continue
+            res = aggregate(sel)
+            cells.append(
+                f"{res.sr:.1f} ± {sr_standard_error(res):.1f} / {res.tr:.1f} / {res.cr:.1f} (n={res.episodes})"
+            )
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"Failures per method and split (episodes; identity switch = referring to a distractor for more than "
+        f"{config.switch_steps} consecutive steps):",
+        "",
+        "| Method | Split | failed | " + " | ".join(k.replace("_", " ") for k in FAILURE_KINDS) + " |",
+        "|---|---|---|" + "---|" * len(FAILURE_KINDS),
+    ]
+    for m in methods:
+        for s in splits:
+            sel = [r for r in rows if r["method"] == m and r["split"] == s]
+            if sel:
+                counts = [sum(r["failure"] == k for r in sel) for k in FAILURE_KINDS]
+                failed = sum(r["failure"] is not None for r in sel)
+                lines.append(f"| {m} | {s} | {failed} | " + " | ".join(str(c) for c in counts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(rows: list[dict], path: Path) -> None:
+    """``sr.png``: SR per split, one bar per method, standard-error whiskers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    splits = [s for s in SPLITS if any(r["split"] == s for r in rows)]
+    width = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(1.5 + 1.2 * len(splits) * max(len(methods), 1) * 0.5, 3.2))
+    for j, m in enumerate(methods):
+        srs, ses = [], []
+        for s in splits:
+            sel = [r for r in rows if r["method"] == m and r["split"] == s]
+            res = aggregate(sel) if sel else None
+            srs.append(res.sr if res else 0.0)
+            ses.append(sr_standard_error(res) if res else 0.0)
+        x = np.arange(len(splits)) + (j - (len(methods) - 1) / 2) * width
+        ax.bar(x, srs, width, yerr=ses, capsize=3, label=m)
+    ax.set_xticks(np.arange(len(splits)), splits)
+    ax.set_ylabel("SR (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncol=min(len(methods), 4), loc="upper center", bbox_to_anchor=(0.5, -0.12))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(config: EvalConfig) -> list[dict]:
+    """Evaluates every method on every split and writes the output folder. Returns the per-episode rows."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    methods = [make_method(spec, config.device) for spec in config.methods]  # a bad method fails before any episode
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise ValueError(f"method labels must differ, got {names}; name them with label=path")
+    rows: list[dict] = []
+    t0 = time.time()
+    with open(out / "episodes.jsonl", "w") as sink:
+        for method in methods:
+            for split in config.splits:
+                for row in evaluate_method(method, split, config):
+                    rows.append(row)
+                    sink.write(json.dumps(row) + "\n")
+                sink.flush()
+    table = results_table(rows, config)
+    (out / "table.md").write_text(table)
+    (out / "config.json").write_text(json.dumps({**asdict(config), "wall_s": round(time.time() - t0, 1)}, indent=1))
+    bar_chart(rows, out / "sr.png")
+    print(table)
+    return rows
+
+
+def parse_args(argv: list[str] | None) -> EvalConfig:
+    d = EvalConfig()
+    p = argparse.ArgumentParser(prog="refertrack-bench eval", description=__doc__.split("\n")[0])
+    p.add_argument("--methods", default=",".join(d.methods), help="comma-separated baselines and [label=]checkpoints")
+    p.add_argument("--splits", default=",".join(d.splits), help="comma-separated subset of STT,DT,AT")
+    p.add_argument("--n-episodes", type=int, default=d.n_episodes)
+    p.add_argument("--start-seed", type=int, default=d.start_seed)
+    p.add_argument("--image-size", type=int, default=d.image_size)
+    p.add_argument("--num-slots", type=int, default=d.num_slots, help="K for the baselines")
+    p.add_argument("--detector", default=d.detector, help="'gt', 'sim' or 'module:attr'")
+    p.add_argument("--instructions", default=d.instructions, choices=INSTRUCTION_SETS)
+    p.add_argument("--episode-length", type=int, default=d.episode_length)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--switch-steps", type=int, default=d.switch_steps)
+    p.add_argument("--videos", type=int, default=d.videos, help="episodes drawn per split and method")
+    p.add_argument("--out", default=d.out)
+    a = p.parse_args(argv)
+    try:
+        return EvalConfig(
+            methods=[m.strip() for m in a.methods.split(",") if m.strip()],
+            splits=[s.strip() for s in a.splits.split(",") if s.strip()],
+            n_episodes=a.n_episodes,
+            start_seed=a.start_seed,
+            image_size=a.image_size,
+            num_slots=a.num_slots,
+            detector=a.detector,
+            instructions=a.instructions,
+            episode_length=a.episode_length,
+            batch_size=a.batch_size,
+            device=a.device,
+            switch_steps=a.switch_steps,
+            videos=a.videos,
+            out=a.out,
+        )
+    except ValueError as err:
+        p.error(str(err))
+
+
+def main(argv: list[str] | None = None) -> None:
+    config = parse_args(argv)
+    try:
+        run(config)
+    except ValueError as err:
+        raise SystemExit(f"refertrack-bench eval: {err}") from err
+
+
+if __name__ == "__main__":
+    main()

@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data,refer} [args...]``: runs ``lerobot_refertrack.bench.<name>.main(argv)``."""
+"""``refertrack-bench {policy,sim,data,refer,eval} [args...]``: runs ``lerobot_refertrack.bench.<name>.main(argv)``."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ BENCHES = {
     "sim": "evt_track env steps per second, at 128 and 384, one env and a vector env of 2",
     "data": "collection samples/s with 1 and 2 workers, and training-loader samples/s",
     "refer": "a checkpoint's refer accuracy on a dataset, with and without the TVBI history, by catalog case",
+    "eval": "the results table: checkpoints and baselines on the val suites, failures, chart, episodes, videos",
 }
 
 

@@ -37,7 +37,7 @@ from lerobot_refertrack.data.dataset_io import (
     quiet_writer_logs,
     staging_path,
 )
-from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner
+from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner, NoisyExpert
 from lerobot_refertrack.expert.oracle import OracleConfig
 from lerobot_refertrack.perception.sim_detector import SimDetectorConfig
 
@@ -59,6 +59,12 @@ class CollectConfig:
     seed_start: int = 0  # first training seed of the env (episode i uses seed_start + i)
     max_episode_steps: int | None = None  # override of the env's 300-step cap (tests use short episodes)
     keep_failed: bool = False  # also write failed episodes, to <output>_failed
+    keep: str = "success"  # which episodes go to <output>: "success" (expert data) or "all" (DAgger: every state)
+    action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # std of noise on the EXECUTED [vx, vy, wz]; labels
+    # stay the expert's (0: the expert drives as it is)
+    policy_path: str | None = None  # DAgger: this checkpoint drives and the oracle labels (refertrack-dagger)
+    expert_mix: float = 0.0  # DAgger's beta: the probability that a step executes the expert instead of the policy
+    policy_device: str = "cpu"  # torch device of the driving checkpoint
     fps: int = 10  # dataset fps: the simulator's 10 Hz
     repo_id: str = "local/refertrack_evt_nav"  # LeRobot repo id written into the metadata
     overwrite: bool = False  # replace a finished <output> with the same schema
@@ -73,6 +79,12 @@ class CollectConfig:
             )
         if len(self.mix) != 3 or any(w < 0 for w in self.mix) or sum(self.mix) <= 0:
             raise ValueError(f"mix must be three non-negative STT:DT:AT weights with a positive sum, got {self.mix}")
+        if self.keep not in ("success", "all"):
+            raise ValueError(f"keep must be 'success' or 'all', got {self.keep!r}")
+        if len(self.action_noise) != 3 or any(not v >= 0 for v in self.action_noise):
+            raise ValueError(f"action_noise must be three std >= 0 for [vx, vy, wz], got {self.action_noise}")
+        if not 0.0 <= self.expert_mix <= 1.0:
+            raise ValueError(f"expert_mix must be in [0, 1], got {self.expert_mix}")
 
 
 def episode_jobs(config: CollectConfig) -> list[EpisodeJob]:
@@ -90,14 +102,34 @@ def episode_jobs(config: CollectConfig) -> list[EpisodeJob]:
 _RUNNER: EpisodeRunner | None = None
 
 
+def make_driver(config: CollectConfig):
+    """Who executes the commands: the expert (None), the expert with noise, or a checkpoint (DAgger)."""
+    if config.policy_path is not None:
+        from lerobot_refertrack.data.dagger import PolicyDriver
+
+        return PolicyDriver(config.policy_path, config.expert_mix, config.action_noise, config.policy_device)
+    if any(v > 0 for v in config.action_noise):
+        return NoisyExpert(tuple(config.action_noise))
+    return None
+
+
+def make_runner(config: CollectConfig) -> EpisodeRunner:
+    return EpisodeRunner(
+        config.image_size,
+        config.num_slots,
+        config.detector,
+        config.oracle,
+        config.max_episode_steps,
+        driver=make_driver(config),
+    )
+
+
 def _init_worker(config: CollectConfig) -> None:
     global _RUNNER
     import torch
 
     torch.set_num_threads(1)
-    _RUNNER = EpisodeRunner(
-        config.image_size, config.num_slots, config.detector, config.oracle, config.max_episode_steps
-    )
+    _RUNNER = make_runner(config)
 
 
 def _run_job(job: EpisodeJob) -> EpisodeRecord:
@@ -108,9 +140,7 @@ def _run_job(job: EpisodeJob) -> EpisodeRecord:
 def run_jobs(jobs: list[EpisodeJob], config: CollectConfig) -> Iterator[EpisodeRecord]:
     """Episode records in job order, simulated by ``config.workers`` processes (in-process for 1)."""
     if config.workers == 1:
-        runner = EpisodeRunner(
-            config.image_size, config.num_slots, config.detector, config.oracle, config.max_episode_steps
-        )
+        runner = make_runner(config)
         try:
             for job in jobs:
                 yield runner.run(job)
@@ -194,11 +224,11 @@ def collect(config: CollectConfig) -> dict:
                 writers[kind] = LeRobotDataset.create(config.repo_id, config.fps, features, root=path, use_videos=True)
             summary = new_summary()
             for record in run_jobs(chunks[k], config):
-                kind = "kept" if record.success else "failed"
+                kind = "kept" if record.success or config.keep == "all" else "failed"
                 summary["episodes"] += 1
                 summary[kind] += 1
                 summary["by_split"][record.job.split][0 if record.success else 1] += 1
-                if record.success:
+                if kind == "kept":
                     summary["samples"] += record.num_frames
                 summary["records"].append(episode_outcome(record))
                 if kind in writers:
@@ -228,7 +258,7 @@ def collect(config: CollectConfig) -> dict:
     records = [r for k in sorted(done) for r in done[k]["records"]]
     del totals["records"]
     merge_parts(parts, "kept", output, config, features)
-    write_outcomes(output, [r for r in records if r["sr"]])
+    write_outcomes(output, [r for r in records if r["sr"] or config.keep == "all"])
     if config.keep_failed and totals["failed"]:
         failed = output.parent / f"{output.name}_failed"
         merge_parts(parts, "failed", failed, config, features)
@@ -298,11 +328,17 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     p.add_argument("--keep_failed", action="store_true")
     p.add_argument("--repo_id", default=d.repo_id)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument(
+        "--action_noise",
+        default="0,0,0",
+        help="std of Gaussian noise on the executed vx,vy,wz (m/s, m/s, rad/s); the labels stay the expert's",
+    )
     a = p.parse_args(argv)
     try:
         mix = tuple(float(w) for w in a.mix.split(":"))
     except ValueError as err:
         raise SystemExit(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}") from err
+    noise = parse_triple(p, "--action_noise", a.action_noise)
     return CollectConfig(
         output=a.output,
         num_episodes=a.num_episodes,
@@ -317,7 +353,19 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
         keep_failed=a.keep_failed,
         repo_id=a.repo_id,
         overwrite=a.overwrite,
+        action_noise=noise,
     )
+
+
+def parse_triple(parser: argparse.ArgumentParser, flag: str, text: str) -> tuple[float, float, float]:
+    """``"0.1,0,0.2"`` -> three floats, or the parser's one-line error (exit 2) naming ``flag``."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        parser.error(f"{flag} must be three comma-separated numbers for vx,vy,wz, got {text!r}")
+    return values
 
 
 def main(argv: list[str] | None = None) -> None:

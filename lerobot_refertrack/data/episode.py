@@ -4,12 +4,15 @@ The catalog of every frame comes from the detector model (``perception.sim_detec
 the same top-K rows the env shows the policy, shuffled deterministically per (episode, step) with
 ``perception.catalog.shuffle_catalog``. Labels: the target slot is the row holding the detection of the target
 (``K`` = ``<NO_EXIST>`` when the detector missed it or cut it from the top K), the target box is that row's box (zeros
-when absent), the attributes are the target's attribute ids. The action is the oracle's command for that frame.
+when absent), the attributes are the target's attribute ids. The action is the oracle's command for that frame,
+whoever drives: a ``Driver`` (``NoisyExpert``, or the policy of ``refertrack-dagger``) may execute another command,
+and the frames then show the states it leads to, labelled with what the oracle would do there.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -19,6 +22,7 @@ from lerobot_refertrack.perception.catalog import Catalog, build_catalog, shuffl
 from lerobot_refertrack.perception.sim_detector import SimDetector, SimDetectorConfig
 
 SHUFFLE_STREAM = 17  # rng stream id of the catalog shuffle: rng(seed, episode, step, SHUFFLE_STREAM)
+NOISE_STREAM = 31  # rng stream id of the executed-command noise: rng(seed, episode, step, NOISE_STREAM)
 
 
 @dataclass
@@ -76,6 +80,35 @@ def labeled_catalog(
     return Catalog(boxes=shuffled.boxes, valid=shuffled.valid, track_id=tid), slot
 
 
+class Driver(Protocol):
+    """What moves the robot while the expert labels: ``act`` returns the executed command (the label stays the
+    expert's ``expert_action``). None in ``EpisodeRunner`` = the expert drives."""
+
+    def reset(self, job: EpisodeJob) -> None: ...
+
+    def act(self, obs: dict, instruction: str, expert_action: np.ndarray, job: EpisodeJob, step: int) -> np.ndarray: ...
+
+
+@dataclass
+class NoisyExpert:
+    """The expert's command plus zero-mean Gaussian noise of ``std`` per axis ([vx, vy, wz], SI units), seeded per
+    (collection seed, episode, step): the robot wanders off the expert's path, the labels do not."""
+
+    std: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if len(self.std) != 3 or any(not np.isfinite(v) or v < 0 for v in self.std):
+            raise ValueError(f"action noise must be three finite std >= 0 for [vx, vy, wz], got {self.std}")
+
+    def reset(self, job: EpisodeJob) -> None:
+        pass
+
+    def act(self, obs: dict, instruction: str, expert_action: np.ndarray, job: EpisodeJob, step: int) -> np.ndarray:
+        rng = np.random.default_rng([job.seed, job.index, step, NOISE_STREAM])
+        noise = rng.normal(0.0, 1.0, 3) * np.asarray(self.std, dtype=np.float64)
+        return (np.asarray(expert_action, dtype=np.float64) + noise).astype(np.float32)
+
+
 class EpisodeRunner:
     """Keeps one env per split (built on first use) and runs expert episodes in them."""
 
@@ -86,8 +119,10 @@ class EpisodeRunner:
         detector: SimDetectorConfig | None = None,
         oracle: OracleConfig | None = None,
         max_episode_steps: int | None = None,
+        driver: Driver | None = None,
     ) -> None:
         self.image_size, self.num_slots, self.max_episode_steps = image_size, num_slots, max_episode_steps
+        self.driver = driver  # None: the expert's own command is executed
         base = detector or SimDetectorConfig()
         self.detector_config = SimDetectorConfig(
             **{**base.__dict__, "image_width": image_size, "image_height": image_size}
@@ -126,6 +161,8 @@ class EpisodeRunner:
         obs, info = env.reset(seed=job.env_seed)
         expert.reset()
         instruction = str(env.unwrapped.task_description)
+        if self.driver is not None:
+            self.driver.reset(job)
         wh = (self.image_size, self.image_size)
         cols: dict[str, list] = {k: [] for k in schema.dataset_features(self.num_slots, self.image_size)}
         done = False
@@ -154,7 +191,8 @@ class EpisodeRunner:
             cols[schema.TARGET_ATTRS_KEY].append(attribute_ids(state.target.attributes))
             cols[schema.SAMPLE_IS_QA_KEY].append(np.zeros(1, dtype=np.float32))
             cols[schema.ACTION_KEY].append(action.astype(np.float32))
-            obs, _, terminated, truncated, info = env.step(action)
+            executed = action if self.driver is None else self.driver.act(obs, instruction, action, job, step)
+            obs, _, terminated, truncated, info = env.step(executed)
             done = bool(terminated or truncated)
             step += 1
         frames = {k: np.stack(v) for k, v in cols.items()}

@@ -1,0 +1,150 @@
+"""``refertrack-dagger``: DAgger with the oracle. A checkpoint drives, the oracle labels every state it visits.
+
+Each episode runs on a training seed (``--seed_start`` sets them; use seeds the expert collection did not): the
+checkpoint's command is executed (the expert's with probability ``--expert_mix``, DAgger's beta), and every frame is
+written with the oracle's command as its action and the ground-truth target slot, box and attributes as its labels,
+in the same LeRobotDataset schema as ``refertrack-collect`` (it *is* ``refertrack-collect``'s machinery: chunked,
+staged and resumable; every episode is kept, failed ones included, since the states a failing policy visits are the
+ones to learn). ``--aggregate`` then merges this round with earlier datasets into ``<output>_agg``, the next round's
+training navigation data::
+
+    refertrack-dagger --policy_path outputs/train/r0/checkpoints/last/pretrained_model --output outputs/data/dagger1 \\
+        --num_episodes 100 --seed_start 100000 --image_size 128 --num_slots 8 --aggregate outputs/data/nav
+    refertrack-mix --nav outputs/data/dagger1_agg --qa outputs/data/qa --output outputs/data/mix1
+
+LeRobot's own ``--strategy.type=dagger`` rollout is a human-in-the-loop tool that records only robot features, so it
+cannot label the catalog or the target slot; this one labels from the simulator state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.data.collect import CollectConfig, collect, parse_triple
+from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, num_slots_of, read_features
+from lerobot_refertrack.data.episode import NOISE_STREAM, EpisodeJob
+
+BETA_STREAM = 37  # rng stream id of the expert-or-policy draw: rng(seed, episode, step, BETA_STREAM)
+
+
+class PolicyDriver:
+    """Executes a checkpoint's command (``rollout.PolicyRunner``, one sub-env), or the expert's with probability
+    ``expert_mix``, plus optional Gaussian noise of ``noise_std``."""
+
+    def __init__(
+        self,
+        policy_path: str,
+        expert_mix: float = 0.0,
+        noise_std: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        device: str = "cpu",
+    ) -> None:
+        from lerobot_refertrack.rollout import PolicyRunner
+
+        if not 0.0 <= expert_mix <= 1.0:
+            raise ValueError(f"expert_mix must be in [0, 1], got {expert_mix}")
+        self.runner = PolicyRunner(policy_path, device)
+        self.expert_mix, self.noise_std = float(expert_mix), np.asarray(noise_std, dtype=np.float64)
+        self.policy_steps = 0  # steps whose executed command was the policy's (for the summary)
+        self.steps = 0
+
+    def reset(self, job: EpisodeJob) -> None:
+        self.runner.reset()
+
+    def act(self, obs: dict, instruction: str, expert_action: np.ndarray, job: EpisodeJob, step: int) -> np.ndarray:
+        from lerobot_refertrack.rollout import batched
+
+        actions, _ = self.runner.act(batched(obs), [instruction])  # the policy steps every frame (its memory)
+        use_expert = (
+            self.expert_mix > 0
+            and np.random.default_rng([job.seed, job.index, step, BETA_STREAM]).uniform() < self.expert_mix
+        )
+        cmd = np.asarray(expert_action if use_expert else actions[0], dtype=np.float64)
+        if (self.noise_std > 0).any():
+            cmd = (
+                cmd + np.random.default_rng([job.seed, job.index, step, NOISE_STREAM]).normal(0, 1, 3) * self.noise_std
+            )
+        self.steps += 1
+        self.policy_steps += int(not use_expert)
+        return cmd.astype(np.float32)
+
+
+def aggregate_rounds(sources: list[Path], output: Path) -> Path:
+    """Merges ``sources`` (same schema) into ``output`` with LeRobot's ``aggregate_datasets``; returns ``output``."""
+    missing = [str(s) for s in sources if not (Path(s) / "meta" / "info.json").is_file()]
+    if missing:
+        raise FileNotFoundError(f"--aggregate: not LeRobotDataset roots: {missing}")
+    features = read_features(sources[0])
+    k = num_slots_of(features, sources[0])
+    size = int(features[schema.IMAGE_KEY]["shape"][0])
+    merge_lerobot_datasets(list(sources), output, "local/refertrack_dagger_agg", schema.dataset_features(k, size))
+    return output
+
+
+def parse_args(argv: list[str] | None) -> tuple[CollectConfig, list[Path]]:
+    d = CollectConfig()
+    p = argparse.ArgumentParser(prog="refertrack-dagger", description=__doc__.split("\n")[0])
+    p.add_argument("--policy_path", required=True, help="the checkpoint that drives (a saved policy directory)")
+    p.add_argument("--output", required=True, help="dataset root of this round")
+    p.add_argument("--num_episodes", type=int, default=d.num_episodes)
+    p.add_argument("--mix", default=":".join(f"{w:g}" for w in d.mix), help="STT:DT:AT weights")
+    p.add_argument("--image_size", type=int, default=d.image_size)
+    p.add_argument("--num_slots", type=int, default=d.num_slots)
+    p.add_argument("--workers", type=int, default=1, help="simulating processes (each loads the checkpoint)")
+    p.add_argument("--chunk_episodes", type=int, default=d.chunk_episodes)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seed_start", type=int, default=100_000, help="first training seed (away from the expert's)")
+    p.add_argument("--max_episode_steps", type=int, default=None)
+    p.add_argument("--expert_mix", type=float, default=0.0, help="DAgger's beta: P(a step executes the expert)")
+    p.add_argument("--action_noise", default="0,0,0", help="std of noise on the executed vx,vy,wz")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--repo_id", default="local/refertrack_dagger")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--aggregate", default="", help="comma-separated earlier dataset roots to merge with this round")
+    a = p.parse_args(argv)
+    if not (Path(a.policy_path) / "config.json").is_file():
+        p.error(f"--policy_path {a.policy_path!r} is not a saved policy directory (no config.json)")
+    try:
+        mix = tuple(float(w) for w in a.mix.split(":"))
+    except ValueError:
+        p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
+    try:
+        config = CollectConfig(
+            output=a.output,
+            num_episodes=a.num_episodes,
+            mix=mix,
+            image_size=a.image_size,
+            num_slots=a.num_slots,
+            workers=a.workers,
+            chunk_episodes=a.chunk_episodes,
+            seed=a.seed,
+            seed_start=a.seed_start,
+            max_episode_steps=a.max_episode_steps,
+            repo_id=a.repo_id,
+            overwrite=a.overwrite,
+            keep="all",
+            action_noise=parse_triple(p, "--action_noise", a.action_noise),
+            policy_path=a.policy_path,
+            expert_mix=a.expert_mix,
+            policy_device=a.device,
+        )
+    except ValueError as err:
+        p.error(str(err))
+    return config, [Path(s.strip()) for s in a.aggregate.split(",") if s.strip()]
+
+
+def main(argv: list[str] | None = None) -> None:
+    config, earlier = parse_args(argv)
+    totals = collect(config)
+    if earlier:
+        out = Path(config.output)
+        totals["aggregate"] = str(aggregate_rounds([*earlier, out], out.parent / f"{out.name}_agg"))
+    print(json.dumps(totals, indent=1))
+
+
+if __name__ == "__main__":
+    main()

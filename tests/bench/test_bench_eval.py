@@ -1,0 +1,95 @@
+"""refertrack-bench eval: its pure pieces, then one short run of baselines and a tiny random checkpoint."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_refertrack.bench import eval as bench_eval
+from lerobot_refertrack.sim.metrics import BenchResult
+
+sys.path.insert(0, str(Path(__file__).parent.parent))
+from tiny_checkpoint import write_tiny_checkpoint  # noqa: E402
+
+
+def test_failure_kind_order():
+    kind = bench_eval.failure_kind
+    assert kind({"sr": 1.0, "end_reason": "collision"}, True, 50, 10) is None
+    assert kind({"sr": 0.0, "end_reason": "collision"}, False, 50, 10) == "collision"
+    assert kind({"sr": 0.0, "end_reason": "lost"}, False, 50, 10) == "never_acquired"
+    assert kind({"sr": 0.0, "end_reason": "lost"}, True, 11, 10) == "identity_switch"
+    assert kind({"sr": 0.0, "end_reason": "lost"}, True, 10, 10) == "lost"  # 10 steps is not more than 10
+    assert kind({"sr": 0.0, "end_reason": "max_steps"}, True, 0, 10) == "lost"
+
+
+def test_standard_error_and_episode_log():
+    assert bench_eval.sr_standard_error(BenchResult(50.0, 0, 0, 100)) == pytest.approx(5.0)
+    assert bench_eval.sr_standard_error(BenchResult(100.0, 0, 0, 7)) == 0.0
+    log = bench_eval.EpisodeLog(seed=0, instruction="x")
+    for who in ["target", "distractor", "distractor", "none", "distractor", "distractor", "distractor"]:
+        log.refer(who)
+    assert (log.referred_target, log.referred_distractor, log.referred_none) == (1, 5, 1)
+    assert log.max_distractor_run == 3
+
+
+def test_bad_arguments_name_the_value(tmp_path):
+    with pytest.raises(ValueError, match="neither a baseline"):
+        bench_eval.parse_method(str(tmp_path / "nothing"))
+    assert bench_eval.parse_method("floor=zero") == ("floor", "zero")
+    with pytest.raises(ValueError, match="unknown splits"):
+        bench_eval.EvalConfig(splits=["XT"])
+    with pytest.raises(ValueError, match="instruction set"):
+        bench_eval.EvalConfig(instructions="typed")
+    with pytest.raises(SystemExit) as err:
+        bench_eval.parse_args(["--splits", "DT,XX"])
+    assert err.value.code == 2
+
+
+def test_table_states_episodes_and_failures():
+    cfg = bench_eval.EvalConfig(splits=["DT"])
+    rows = [
+        {"method": "a", "split": "DT", "sr": 1.0, "tr": 0.9, "cr": 0.0, "failure": None},
+        {"method": "a", "split": "DT", "sr": 0.0, "tr": 0.1, "cr": 0.0, "failure": "identity_switch"},
+    ]
+    table = bench_eval.results_table(rows, cfg)
+    assert "| a | 50.0 ± 35.4 / 50.0 / 0.0 (n=2) |" in table
+    assert "| a | DT | 1 | 0 | 0 | 1 | 0 |" in table
+
+
+def test_one_short_run_of_every_kind_of_method(tmp_path):
+    ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64)
+    cfg = bench_eval.EvalConfig(
+        methods=["zero", "ibvs", "oracle", f"rand={ckpt}"],
+        splits=["DT"],
+        n_episodes=2,
+        image_size=64,
+        num_slots=4,
+        episode_length=20,
+        instructions="human",
+        videos=1,
+        out=str(tmp_path / "out"),
+    )
+    rows = bench_eval.run(cfg)
+    out = Path(cfg.out)
+    lines = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(lines) == len(rows) == 8
+    assert {r["method"] for r in lines} == {"zero", "ibvs", "oracle", "rand"}
+    for r in lines:
+        assert r["steps"] == r["referred_target"] + r["referred_distractor"] + r["referred_none"]
+        assert r["end_reason"] in ("max_steps", "lost", "collision", "route_end")
+        assert (r["failure"] is None) == (r["sr"] > 0)
+    zero = [r for r in lines if r["method"] == "zero"]
+    assert all(r["referred_none"] == r["steps"] for r in zero)  # refers to no one
+    oracle = [r for r in lines if r["method"] == "oracle"]
+    assert sum(r["referred_target"] for r in oracle) >= 0.5 * sum(r["steps"] for r in oracle)
+    assert len({r["instruction"] for r in lines if r["seed"] == 0}) == 1  # every method hears the same words
+    assert "Follow" not in lines[0]["instruction"]  # the human set, not the generator's capitalised templates
+    table = (out / "table.md").read_text()
+    assert all(f"| {m} |" in table for m in ("zero", "ibvs", "oracle", "rand")) and "(n=2)" in table
+    assert (out / "sr.png").stat().st_size > 1000
+    for m in ("zero", "ibvs", "oracle", "rand"):
+        assert (out / "videos" / m / "DT_0.mp4").stat().st_size > 0
+        assert not (out / "videos" / m / "DT_1.mp4").exists()  # only the first episode is drawn
+    assert np.isfinite([r["tr"] for r in lines]).all()

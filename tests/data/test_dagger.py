@@ -1,0 +1,84 @@
+"""Who drives while the oracle labels: noise on the executed command, and refertrack-dagger with a tiny checkpoint."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.data import dagger
+from lerobot_refertrack.data.collect import CollectConfig, parse_args
+from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRunner, NoisyExpert
+
+sys.path.insert(0, str(Path(__file__).parent.parent))
+from tiny_checkpoint import write_tiny_checkpoint  # noqa: E402
+
+
+class StandStill:
+    """Executes nothing: the robot stays put while the expert labels."""
+
+    def __init__(self) -> None:
+        self.expert_actions: list[np.ndarray] = []
+
+    def reset(self, job):
+        self.expert_actions = []
+
+    def act(self, obs, instruction, expert_action, job, step):
+        self.expert_actions.append(np.asarray(expert_action).copy())
+        return np.zeros(3, dtype=np.float32)
+
+
+def test_the_labels_stay_the_experts_whoever_drives():
+    driver = StandStill()
+    runner = EpisodeRunner(64, 4, max_episode_steps=15, driver=driver)
+    try:
+        record = runner.run(EpisodeJob(index=0, split="STT", env_seed=3, seed=0))
+    finally:
+        runner.close()
+    actions = record.frames[schema.ACTION_KEY]
+    np.testing.assert_array_equal(actions, np.stack(driver.expert_actions).astype(np.float32))
+    assert np.abs(actions).max() > 0.05  # the expert wanted to move
+    assert np.abs(record.frames[schema.STATE_KEY]).max() < 1e-6  # and the robot never did
+
+
+def test_noisy_expert_is_seeded_and_validated():
+    n = NoisyExpert((0.1, 0.0, 0.2))
+    job = EpisodeJob(index=4, split="DT", env_seed=0, seed=1)
+    a = n.act({}, "", np.ones(3, np.float32), job, 7)
+    assert np.array_equal(a, n.act({}, "", np.ones(3, np.float32), job, 7)) and a[1] == 1.0 and a[0] != 1.0
+    assert not np.array_equal(a, n.act({}, "", np.ones(3, np.float32), job, 8))
+    with pytest.raises(ValueError, match="three finite std"):
+        NoisyExpert((0.1, -1.0, 0.0))
+    with pytest.raises(ValueError, match="action_noise"):
+        CollectConfig(action_noise=(0.0, 0.0, -0.1))
+    assert parse_args(["--action_noise", "0.1,0,0.2"]).action_noise == (0.1, 0.0, 0.2)
+    with pytest.raises(SystemExit) as err:
+        parse_args(["--action_noise", "0.1,0"])
+    assert err.value.code == 2
+
+
+def test_dagger_rounds_write_every_episode_and_aggregate(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64)
+    common = ["--policy_path", str(ckpt), "--num_episodes", "2", "--chunk_episodes", "1", "--image_size", "64"]
+    common += ["--num_slots", "4", "--max_episode_steps", "12", "--mix", "0:1:0"]
+    r1 = tmp_path / "r1"
+    dagger.main([*common, "--output", str(r1), "--seed_start", "500"])
+    outcomes = json.loads((r1 / "meta" / "collect_episodes.json").read_text())
+    assert [o["env_seed"] for o in outcomes] == [500, 501]  # failed episodes are kept too
+    ds = LeRobotDataset("local/r1", root=r1)
+    assert ds.num_episodes == 2 and ds.num_frames == sum(o["length"] for o in outcomes)
+    slots = np.asarray(ds.hf_dataset.with_format("numpy")[schema.TARGET_SLOT_KEY]).reshape(-1)
+    assert ((slots >= 0) & (slots <= 4)).all()
+    r2 = tmp_path / "r2"
+    dagger.main([*common, "--output", str(r2), "--seed_start", "600", "--expert_mix", "0.5", "--aggregate", str(r1)])
+    agg = LeRobotDataset("local/agg", root=tmp_path / "r2_agg")
+    assert agg.num_episodes == 4
+    with pytest.raises(FileExistsError, match="--overwrite"):  # a finished round is not redone by accident
+        dagger.main([*common, "--output", str(r1), "--seed_start", "500"])
+    with pytest.raises(SystemExit) as err:
+        dagger.main(["--policy_path", str(tmp_path / "none"), "--output", str(tmp_path / "x")])
+    assert err.value.code == 2

@@ -26,7 +26,7 @@ FIND_PY = for c in python3.13 python3.12 python3; do \
 SYSLIBS := libegl1 libgl1-mesa-dri libopengl0 libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 \
 	libswscale6 libswresample4
 
-.PHONY: setup sysdeps test test-all lint format bench demo clean
+.PHONY: setup sysdeps test test-all lint format bench demo retrain clean
 
 setup: $(STAMP)
 
@@ -91,6 +91,12 @@ demo: $(STAMP)
 	$(VENV)/bin/refertrack-demo --policy-path $(DEMO)/train/checkpoints/last/pretrained_model --task DT \
 		--max-steps 100 --out $(DEMO)
 	@echo "demo: videos in $(DEMO)/eval/videos, frames with boxes in $(DEMO)/episode_DT_0.{mp4,png}"
+
+# Retrains the tiny model from nothing, end to end (collect with executed-command noise, Refer-QA, mix, lerobot-train,
+# DAgger rounds with the oracle, then refertrack-bench eval on the three val suites for every method and instruction
+# set). The knobs are environment variables read by scripts/retrain.sh (R, NAV_EPISODES, STEPS, DAGGER_ROUNDS, ...).
+retrain: $(STAMP)
+	BIN=$(VENV)/bin scripts/retrain.sh
 
 clean:
 	rm -rf $(VENV) .cache .pytest_cache build *.egg-info

@@ -28,8 +28,10 @@ class IBVSConfig:
     person_height_m: float = 1.7  # assumed height of the followed person (a box is its visible height)
     desired_distance_m: float = 2.0  # Z*: the middle of EVT-Bench's 1-3 m success band
     k_yaw: float = 1.5  # 1/s: yaw rate per radian of horizontal bearing error
-    k_dist: float = 1.0  # 1/s: forward speed per metre of estimated depth error
-    max_vx: float = 1.2  # m/s: forward command limit (the env clips to its own too)
+    # 1/s: forward speed per metre of estimated depth error. A proportional law lags a walker by v / k_dist: 0.73 m at
+    # evt_track's fastest walking speed (1.1 m/s), which keeps Z* + lag under EVT-Bench's 3 m following limit.
+    k_dist: float = 1.5
+    max_vx: float = 1.5  # m/s: forward command limit (evt_track's own)
     min_vx: float = -0.5  # m/s: backing-up limit
     max_wz: float = 1.2  # rad/s: yaw-rate limit
     search_wz: float = 0.6  # rad/s: turn rate towards the side the target was last seen on, while it is unseen

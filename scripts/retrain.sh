@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Retrains the tiny ReferTrack from nothing, end to end: expert data (with executed-command noise), Refer-QA, the mix,
+# lerobot-train, DAgger rounds with the oracle (each: roll out the last checkpoint, label with the oracle, aggregate,
+# mix, train again), then the results table of every method on the three val suites (training phrasing, held-out
+# phrasing, the human-written set). Every knob is an environment variable; the defaults are the CPU-sized run.
+#
+#   make retrain                                     # the defaults below
+#   R=outputs/smoke NAV_EPISODES=4 QA_IMAGES=20 STEPS=20 DAGGER_ROUNDS=1 DAGGER_EPISODES=2 EVAL_EPISODES=2 \
+#     EPISODE_LENGTH=40 make retrain                 # a smoke run of every step in a few minutes
+#
+# Each command is also printed before it runs, so the run's log is its own recipe.
+set -euo pipefail
+
+BIN=${BIN:-.venv/bin}                 # where the console scripts are (lerobot-train, refertrack-*)
+PY=${PY:-$BIN/python}
+R=${R:-outputs/retrain}               # everything of the run goes under here
+IMAGE_SIZE=${IMAGE_SIZE:-128}
+NUM_SLOTS=${NUM_SLOTS:-8}
+WORKERS=${WORKERS:-2}
+NAV_EPISODES=${NAV_EPISODES:-100}     # expert episodes attempted (successful ones are kept)
+NOISE=${NOISE:-0.1,0.05,0.15}         # std of the noise on the executed expert vx,vy,wz (labels stay the expert's)
+QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
+QA_PER_NAV=${QA_PER_NAV:-1.0}         # Refer-QA frames per navigation frame in the mix
+STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model
+DAGGER_ROUNDS=${DAGGER_ROUNDS:-2}
+DAGGER_EPISODES=${DAGGER_EPISODES:-50}
+DAGGER_BETA=${DAGGER_BETA:-0.0}       # P(a DAgger step executes the oracle instead of the checkpoint)
+ROUND_STEPS=${ROUND_STEPS:-$STEPS}    # lerobot-train steps of each DAgger round (each round trains from nothing)
+MAX_EPISODE_STEPS=${MAX_EPISODE_STEPS:-}   # cap of collection and DAgger episodes (empty: the env's 300)
+EVAL_EPISODES=${EVAL_EPISODES:-100}
+EPISODE_LENGTH=${EPISODE_LENGTH:-300}
+DETECTOR=${DETECTOR:-sim}
+BATCH_SIZE=${BATCH_SIZE:-16}
+
+run() { echo "+ $*" >&2; "$@"; }
+cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_STEPS")
+ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
+train() {  # train <round> <mix root> <steps>
+  run "$BIN/lerobot-train" --config_path=configs/train_tiny.json --dataset.root="$2" --steps="$3" \
+      --batch_size="$BATCH_SIZE" --save_freq="$3" --output_dir="$R/train$1"
+}
+
+mkdir -p "$R"
+run "$BIN/refertrack-collect" --output "$R/nav" --num_episodes "$NAV_EPISODES" --image_size "$IMAGE_SIZE" \
+    --num_slots "$NUM_SLOTS" --workers "$WORKERS" --action_noise "$NOISE" "${cap[@]}"
+run "$BIN/refertrack-referqa" --output "$R/qa" --num_images "$QA_IMAGES" --image_size "$IMAGE_SIZE" --num_slots "$NUM_SLOTS"
+run "$BIN/refertrack-mix" --nav "$R/nav" --qa "$R/qa" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
+train 0 "$R/mix0" "$STEPS"
+
+nav="$R/nav"
+for r in $(seq 1 "$DAGGER_ROUNDS"); do
+  run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
+      --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \
+      --num_slots "$NUM_SLOTS" --expert_mix "$DAGGER_BETA" --aggregate "$nav" "${cap[@]}"
+  nav="$R/dagger${r}_agg"
+  run "$BIN/refertrack-mix" --nav "$nav" --qa "$R/qa" --output "$R/mix$r" --qa_per_nav "$QA_PER_NAV"
+  train "$r" "$R/mix$r" "$ROUND_STEPS"
+done
+
+methods="zero,servo,ibvs,oracle"
+for r in $(seq 0 "$DAGGER_ROUNDS"); do methods="$methods,round$r=$(ckpt "$r")"; done
+for set in train heldout human; do
+  run "$PY" -m lerobot_refertrack.bench.eval --methods "$methods" --splits STT,DT,AT --n-episodes "$EVAL_EPISODES" \
+      --image-size "$IMAGE_SIZE" --num-slots "$NUM_SLOTS" --detector "$DETECTOR" --instructions "$set" \
+      --episode-length "$EPISODE_LENGTH" --out "$R/eval_$set"
+done
+echo "tables: $R/eval_train/table.md $R/eval_heldout/table.md $R/eval_human/table.md" >&2

@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data,refer,eval} [args...]``: runs ``lerobot_refertrack.bench.<name>.main(argv)``."""
+"""``refertrack-bench {policy,sim,data,refer,eval,size,cache,gpu} [args...]``: runs ``bench.<name>.main(argv)``."""
 
 from __future__ import annotations
 
@@ -11,6 +11,9 @@ BENCHES = {
     "data": "collection samples/s with 1 and 2 workers, and training-loader samples/s",
     "refer": "a checkpoint's refer accuracy on a dataset, with and without the TVBI history, by catalog case",
     "eval": "the results table: checkpoints and baselines on the val suites, failures, chart, episodes, videos",
+    "size": "memory and FLOPs of a training step at real size, computed from the configs (nothing run)",
+    "cache": "training samples/s with and without the frozen-feature cache, paper-class dimensions, tiny ViTs",
+    "gpu": "the paper preset, random weights, bf16: streaming latency, training step, peak memory (any device)",
 }
 
 

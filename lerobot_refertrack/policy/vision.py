@@ -11,6 +11,7 @@ DINOv3's grid (CLS and 4 registers dropped) concatenated *before* SigLIP's, SigL
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -24,6 +25,16 @@ _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torc
 
 def torch_dtype(name: str) -> torch.dtype:
     return _DTYPES[name]
+
+
+def precision_context(dtype: str, device: torch.device | str, cache_weights: bool = True):
+    """torch.autocast at ``dtype`` ("bfloat16"/"float16") on ``device``'s type; a no-op at "float32".
+
+    ``cache_weights=False`` recasts a float32 weight at each use instead of keeping its low-precision copy until the
+    context exits (with gradient checkpointing, 8 GB of bf16 LLM copies otherwise live through the backward)."""
+    if dtype == "float32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch_dtype(dtype), cache_enabled=cache_weights)
 
 
 def _pad_offsets(h: int, w: int, padding: str) -> tuple[int, int]:
@@ -110,7 +121,11 @@ class HfEncoder(nn.Module):
         )
 
         dtype = torch_dtype(config.model_dtype)
-        if config.siglip_name_or_path:
+        if config.base_weights == "random" and config.siglip_name_or_path:  # architecture only (benchmarks)
+            from lerobot_refertrack.policy.base_configs import base_config
+
+            self.siglip = SiglipVisionModel(base_config(config.siglip_name_or_path)).to(dtype)
+        elif config.siglip_name_or_path:
             self.siglip = SiglipVisionModel.from_pretrained(config.siglip_name_or_path, dtype=dtype)
         else:
             self.siglip = SiglipVisionModel(
@@ -123,7 +138,12 @@ class HfEncoder(nn.Module):
                     patch_size=config.tiny_vit_patch_size,
                 )
             ).to(dtype)
-        if config.dino_name_or_path:
+        if config.base_weights == "random" and config.dino_name_or_path:
+            from lerobot_refertrack.policy.base_configs import base_config
+
+            dino_cfg = base_config(config.dino_name_or_path)
+            self.dino = AutoModel.from_config(dino_cfg).to(dtype)
+        elif config.dino_name_or_path:
             dino_cfg = AutoConfig.from_pretrained(config.dino_name_or_path)
             self.dino = AutoModel.from_pretrained(config.dino_name_or_path, dtype=dtype)
         else:

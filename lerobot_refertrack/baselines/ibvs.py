@@ -2,8 +2,9 @@
 
 As classical trackers are, it is given the target's box in the first frame. It picks the catalog row that overlaps
 that box most, keeps that row's track id, and every step servos on the box of that id (the nearest box to the last
-one when the id is gone, within a gate). Two image features drive a differential command (``vy = 0``, so it runs on
-a holonomic and a differential base alike):
+one when the id is gone). When no box is left it keeps its last command for ``coast_steps``, then turns towards where
+the target was last seen; a target not visible in the first frame is never locked onto. Two image features drive a
+differential command (``vy = 0``, so it runs on a holonomic and a differential base alike):
 
 - the box centre's horizontal offset from the image centre -> yaw rate ``wz = -k_yaw * (u - 0.5) * hfov``;
 - the box height ``h`` against the height ``h*`` it has at the desired distance: a person of height ``H`` at depth
@@ -35,7 +36,10 @@ class IBVSConfig:
     min_vx: float = -0.5  # m/s: backing-up limit
     max_wz: float = 1.2  # rad/s: yaw-rate limit
     search_wz: float = 0.6  # rad/s: turn rate towards the side the target was last seen on, while it is unseen
-    gate: float = 0.25  # normalized centre distance: a box farther than this from the last one is not the target
+    coast_steps: int = 10  # steps (1 s) the last command is kept when the box vanishes (a door frame, a crossing
+    # person) before searching
+    gate: float = float("inf")  # normalized centre distance beyond which the nearest box is not taken when the id is
+    # gone; inf: the nearest box, whatever the distance (the rule)
     min_iou_first: float = 0.1  # the first-frame box must overlap a catalog row by at least this IoU
 
     def __post_init__(self) -> None:
@@ -46,8 +50,8 @@ class IBVSConfig:
                 f"person_height_m and desired_distance_m must be > 0, got {self.person_height_m}, "
                 f"{self.desired_distance_m}"
             )
-        if self.min_vx > 0 or self.max_vx <= 0 or self.max_wz <= 0 or self.gate <= 0:
-            raise ValueError(f"need min_vx <= 0 < max_vx, max_wz > 0 and gate > 0, got {self}")
+        if self.min_vx > 0 or self.max_vx <= 0 or self.max_wz <= 0 or self.gate <= 0 or self.coast_steps < 0:
+            raise ValueError(f"need min_vx <= 0 < max_vx, max_wz > 0, gate > 0 and coast_steps >= 0, got {self}")
 
     @property
     def desired_height(self) -> float:
@@ -143,9 +147,12 @@ class IBVSFollower:
         self.config = config or IBVSConfig()
         self.track_id: int | None = None
         self.last_box: np.ndarray | None = None
+        self.last_cmd = np.zeros(3, dtype=np.float32)
+        self.unseen = 0  # steps since the followed box was last seen
 
     def reset(self, first_target_box: np.ndarray | None, boxes: np.ndarray, valid: np.ndarray, track_ids) -> None:
         self.track_id, self.last_box = None, None
+        self.last_cmd, self.unseen = np.zeros(3, dtype=np.float32), 0
         if first_target_box is None:
             return
         k = first_slot(_check_box(first_target_box, "first_target_box"), boxes, valid, self.config.min_iou_first)
@@ -157,9 +164,14 @@ class IBVSFollower:
         K = len(valid)
         k = track_slot(boxes, valid, track_ids, self.track_id, self.last_box, self.config.gate)
         if k is None or (boxes[k][3] - boxes[k][1]) <= 0:
+            self.unseen += 1
+            if self.last_box is not None and self.unseen <= self.config.coast_steps:
+                return self.last_cmd.copy(), K  # coast: the target is probably where it was going
             last_u = None if self.last_box is None else 0.5 * (self.last_box[0] + self.last_box[2])
             return search_command(last_u, self.config), K
         self.last_box = np.asarray(boxes[k], dtype=np.float64)
         if int(track_ids[k]) >= 0:
             self.track_id = int(track_ids[k])  # a re-associated box hands its id over
-        return ibvs_command(boxes[k], self.config), k
+        self.unseen = 0
+        self.last_cmd = ibvs_command(boxes[k], self.config)
+        return self.last_cmd.copy(), k

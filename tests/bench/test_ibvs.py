@@ -80,6 +80,13 @@ def test_follower_keeps_the_id_when_rows_are_shuffled_and_searches_when_lost():
     assert f.track_id == 3
     action, slot = f.act(np.stack([tgt, other]), np.array([1, 1]), np.array([3, 5]))  # rows swapped
     assert slot == 0 and action[2] > 0  # the target sits left of centre: turn left
+    seen = action.copy()
+    for _ in range(CFG.coast_steps):  # the box vanished: keep the last command for coast_steps
+        action, slot = f.act(np.zeros((2, 4)), np.array([0, 0]), np.array([-1, -1]))
+        assert slot == 2 and np.array_equal(action, seen)
     action, slot = f.act(np.zeros((2, 4)), np.array([0, 0]), np.array([-1, -1]))
     assert slot == 2 and action[0] == 0 and action[2] == pytest.approx(CFG.search_wz)  # last seen on the left
+    far = box(0.9, 0.3)  # back with a new id, far from the last box: the nearest box is taken (no gate by default)
+    action, slot = f.act(np.stack([np.zeros(4), far]), np.array([0, 1]), np.array([-1, 8]))
+    assert slot == 1 and f.track_id == 8 and action[2] < 0
     assert search_command(0.9, CFG)[2] == pytest.approx(-CFG.search_wz)

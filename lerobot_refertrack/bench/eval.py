@@ -425,7 +425,7 @@ def parse_args(argv: list[str] | None) -> EvalConfig:
     p.add_argument("--out", default=d.out)
     a = p.parse_args(argv)
     try:
-        return EvalConfig(
+        config = EvalConfig(
             methods=[m.strip() for m in a.methods.split(",") if m.strip()],
             splits=[s.strip() for s in a.splits.split(",") if s.strip()],
             n_episodes=a.n_episodes,
@@ -443,6 +443,13 @@ def parse_args(argv: list[str] | None) -> EvalConfig:
         )
     except ValueError as err:
         p.error(str(err))
+    for spec in a.methods.split(","):  # a method that is neither a baseline nor a checkpoint: one line, exit 2
+        if spec.strip():
+            try:
+                parse_method(spec)
+            except ValueError as err:
+                p.error(str(err))
+    return config
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -42,9 +42,10 @@ def test_bad_arguments_name_the_value(tmp_path):
         bench_eval.EvalConfig(splits=["XT"])
     with pytest.raises(ValueError, match="instruction set"):
         bench_eval.EvalConfig(instructions="typed")
-    with pytest.raises(SystemExit) as err:
-        bench_eval.parse_args(["--splits", "DT,XX"])
-    assert err.value.code == 2
+    for argv in (["--splits", "DT,XX"], ["--methods", f"zero,{tmp_path}"], ["--n-episodes", "0"]):
+        with pytest.raises(SystemExit) as err:
+            bench_eval.parse_args(argv)
+        assert err.value.code == 2
 
 
 def test_table_states_episodes_and_failures():

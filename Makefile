@@ -3,6 +3,7 @@ VENV        ?= .venv
 PY          := $(VENV)/bin/python
 STAMP       := $(VENV)/.installed
 TRACKERS    ?= trackers==2.6.1
+ULTRALYTICS ?= ultralytics>=8.3,<9
 export HF_HUB_OFFLINE       := 1
 export YOLO_OFFLINE         := 1
 export YOLO_AUTOINSTALL     := false
@@ -26,7 +27,7 @@ FIND_PY = for c in python3.13 python3.12 python3; do \
 SYSLIBS := libegl1 libgl1-mesa-dri libopengl0 libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 \
 	libswscale6 libswresample4
 
-.PHONY: setup sysdeps test test-all lint format bench demo clean
+.PHONY: setup sysdeps test test-all lint format bench demo retrain clean
 
 setup: $(STAMP)
 
@@ -49,7 +50,12 @@ $(STAMP): pyproject.toml
 	@# trackers (Apache-2.0 ByteTrack) asks for opencv-python 5.x, which clobbers lerobot's opencv-python-headless 4.x.
 	@# Its other requirements are in our own dependencies, so it is installed without its own.
 	$(PY) -m pip install -q --no-deps "$(TRACKERS)"
-	$(PY) -c "import cv2, trackers, lerobot_policy_refertrack; assert hasattr(cv2, 'HOGDescriptor'), cv2.__version__"
+	@# The YOLO11 detector (the 'yolo' extra; AGPL, never in the core install) is installed here so its tests run.
+	@# ultralytics too asks for opencv-python (5.x, without HOGDescriptor): installed without its own requirements,
+	@# its other ones as the extra lists them.
+	$(PY) -m pip install -q --no-deps "$(ULTRALYTICS)" "ultralytics-thop>=2.2.3"
+	$(PY) -m pip install -q "polars>=0.20"
+	$(PY) -c "import cv2, trackers, ultralytics, lerobot_policy_refertrack; assert hasattr(cv2, 'HOGDescriptor'), cv2.__version__"
 	@touch $(STAMP)
 
 test: $(STAMP)
@@ -91,6 +97,12 @@ demo: $(STAMP)
 	$(VENV)/bin/refertrack-demo --policy-path $(DEMO)/train/checkpoints/last/pretrained_model --task DT \
 		--max-steps 100 --out $(DEMO)
 	@echo "demo: videos in $(DEMO)/eval/videos, frames with boxes in $(DEMO)/episode_DT_0.{mp4,png}"
+
+# Retrains the tiny model from nothing, end to end (collect with executed-command noise, Refer-QA, mix, lerobot-train,
+# DAgger rounds with the oracle, then refertrack-bench eval on the three val suites for every method and instruction
+# set). The knobs are environment variables read by scripts/retrain.sh (R, NAV_EPISODES, STEPS, DAGGER_ROUNDS, ...).
+retrain: $(STAMP)
+	BIN=$(VENV)/bin scripts/retrain.sh
 
 clean:
 	rm -rf $(VENV) .cache .pytest_cache build *.egg-info

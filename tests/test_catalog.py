@@ -39,7 +39,7 @@ def test_shuffle_is_deterministic_permutation():
 
 def test_schema_features():
     feats = dataset_features(num_slots=5, image_size=64)
-    assert feats["observation.catalog.boxes"]["shape"] == (5, 4)
+    assert feats["observation.catalog.boxes"]["shape"] == (20,)  # flat: 5 slots x 4 (tests/test_schema.py)
     assert feats["observation.target.attributes"]["shape"] == (len(ATTRIBUTES),)
     assert len(ATTRIBUTE_CARDINALITY) == len(ATTRIBUTES)
     with pytest.raises(ValueError, match="num_slots"):

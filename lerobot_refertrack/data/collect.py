@@ -10,10 +10,14 @@ a staging folder and renamed into ``<output>.parts/`` when complete, then marked
 an interruption, the same command skips the done chunks and redoes the interrupted one. When every chunk is done,
 they are merged (LeRobot's ``aggregate_datasets``) into ``<output>`` (and ``<output>_failed``), again through a
 staging folder, so ``<output>`` exists only once it is complete.
+
+``<output>/meta/collect_episodes.json`` lists each episode's outcome by ``episode_index`` (split, env seed, SR, TR,
+end reason, length), to clean the dataset with ``lerobot-edit-dataset --operation.type delete_episodes``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import multiprocessing as mp
 import shutil
@@ -34,12 +38,13 @@ from lerobot_refertrack.data.dataset_io import (
     quiet_writer_logs,
     staging_path,
 )
-from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner
+from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner, NoisyExpert
 from lerobot_refertrack.expert.oracle import OracleConfig
 from lerobot_refertrack.perception.sim_detector import SimDetectorConfig
 
 SPLITS = ("STT", "DT", "AT")
 SPLIT_STREAM = 23  # rng stream id of the split draw: rng(seed, episode, SPLIT_STREAM)
+OUTCOMES_FILE = Path("meta") / "collect_episodes.json"  # per-episode outcomes of a collected dataset
 
 
 @dataclass
@@ -55,6 +60,12 @@ class CollectConfig:
     seed_start: int = 0  # first training seed of the env (episode i uses seed_start + i)
     max_episode_steps: int | None = None  # override of the env's 300-step cap (tests use short episodes)
     keep_failed: bool = False  # also write failed episodes, to <output>_failed
+    keep: str = "success"  # which episodes go to <output>: "success" (expert data) or "all" (DAgger: every state)
+    action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # std of noise on the EXECUTED [vx, vy, wz]; labels
+    # stay the expert's (0: the expert drives as it is)
+    policy_path: str | None = None  # DAgger: this checkpoint drives and the oracle labels (refertrack-dagger)
+    expert_mix: float = 0.0  # DAgger's beta: the probability that a step executes the expert instead of the policy
+    policy_device: str = "cpu"  # torch device of the driving checkpoint
     fps: int = 10  # dataset fps: the simulator's 10 Hz
     repo_id: str = "local/refertrack_evt_nav"  # LeRobot repo id written into the metadata
     overwrite: bool = False  # replace a finished <output> with the same schema
@@ -83,6 +94,12 @@ class CollectConfig:
             )
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        if self.keep not in ("success", "all"):
+            raise ValueError(f"keep must be 'success' or 'all', got {self.keep!r}")
+        if len(self.action_noise) != 3 or any(not v >= 0 for v in self.action_noise):
+            raise ValueError(f"action_noise must be three std >= 0 for [vx, vy, wz], got {self.action_noise}")
+        if not 0.0 <= self.expert_mix <= 1.0:
+            raise ValueError(f"expert_mix must be in [0, 1], got {self.expert_mix}")
 
 
 def episode_jobs(config: CollectConfig) -> list[EpisodeJob]:
@@ -100,14 +117,34 @@ def episode_jobs(config: CollectConfig) -> list[EpisodeJob]:
 _RUNNER: EpisodeRunner | None = None
 
 
+def make_driver(config: CollectConfig):
+    """Who executes the commands: the expert (None), the expert with noise, or a checkpoint (DAgger)."""
+    if config.policy_path is not None:
+        from lerobot_refertrack.data.dagger import PolicyDriver
+
+        return PolicyDriver(config.policy_path, config.expert_mix, config.action_noise, config.policy_device)
+    if any(v > 0 for v in config.action_noise):
+        return NoisyExpert(tuple(config.action_noise))
+    return None
+
+
+def make_runner(config: CollectConfig) -> EpisodeRunner:
+    return EpisodeRunner(
+        config.image_size,
+        config.num_slots,
+        config.detector,
+        config.oracle,
+        config.max_episode_steps,
+        driver=make_driver(config),
+    )
+
+
 def _init_worker(config: CollectConfig) -> None:
     global _RUNNER
     import torch
 
     torch.set_num_threads(1)
-    _RUNNER = EpisodeRunner(
-        config.image_size, config.num_slots, config.detector, config.oracle, config.max_episode_steps
-    )
+    _RUNNER = make_runner(config)
 
 
 def _run_job(job: EpisodeJob) -> EpisodeRecord:
@@ -118,9 +155,7 @@ def _run_job(job: EpisodeJob) -> EpisodeRecord:
 def run_jobs(jobs: list[EpisodeJob], config: CollectConfig) -> Iterator[EpisodeRecord]:
     """Episode records in job order, simulated by ``config.workers`` processes (in-process for 1)."""
     if config.workers == 1:
-        runner = EpisodeRunner(
-            config.image_size, config.num_slots, config.detector, config.oracle, config.max_episode_steps
-        )
+        runner = make_runner(config)
         try:
             for job in jobs:
                 yield runner.run(job)
@@ -185,17 +220,18 @@ def collect(config: CollectConfig) -> dict:
 
     jobs = episode_jobs(config)
     chunks = [jobs[i : i + config.chunk_episodes] for i in range(0, len(jobs), config.chunk_episodes)]
-    totals = {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}}
+    totals = new_summary()
+    done: dict[int, dict] = {}  # chunk -> its summary, in chunk order (the merged datasets' episode order)
     todo = []
     for k in range(len(chunks)):
         marker = chunk_marker(parts, k)
         if marker.exists():
-            done = json.loads(marker.read_text())
-            for key in ("episodes", "kept", "failed", "samples"):
-                totals[key] += done[key]
-            for s in SPLITS:
-                totals["by_split"][s][0] += done["by_split"][s][0]
-                totals["by_split"][s][1] += done["by_split"][s][1]
+            done[k] = json.loads(marker.read_text())
+            if "records" not in done[k]:
+                raise ValueError(
+                    f"{marker} was written by an older refertrack-collect (2-D catalog); use another --output"
+                )
+            add_summary(totals, done[k])
         else:
             todo.append(k)
 
@@ -213,14 +249,15 @@ def collect(config: CollectConfig) -> dict:
                 if (parts / f"{kind}_{k:05d}").exists():  # published by an interrupted run before its marker
                     shutil.rmtree(parts / f"{kind}_{k:05d}")
                 writers[kind] = LeRobotDataset.create(config.repo_id, config.fps, features, root=path, use_videos=True)
-            summary = {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}}
+            summary = new_summary()
             for record in run_jobs(chunks[k], config):
-                kind = "kept" if record.success else "failed"
+                kind = "kept" if record.success or config.keep == "all" else "failed"
                 summary["episodes"] += 1
                 summary[kind] += 1
                 summary["by_split"][record.job.split][0 if record.success else 1] += 1
-                if record.success:
+                if kind == "kept":
                     summary["samples"] += record.num_frames
+                summary["records"].append(episode_outcome(record))
                 if kind in writers:
                     add_episode(writers[kind], record)
                 new_samples += record.num_frames
@@ -238,21 +275,59 @@ def collect(config: CollectConfig) -> dict:
                 else:
                     shutil.rmtree(stage[kind])
             chunk_marker(parts, k).write_text(json.dumps(summary))
-            for key in ("episodes", "kept", "failed", "samples"):
-                totals[key] += summary[key]
-            for s in SPLITS:
-                for j in range(2):
-                    totals["by_split"][s][j] += summary["by_split"][s][j]
+            done[k] = summary
+            add_summary(totals, summary)
     finally:
         bar.close()
 
     elapsed = time.time() - t0
     totals["sim_samples_per_s"] = new_samples / elapsed if new_samples else None
+    records = [r for k in sorted(done) for r in done[k]["records"]]
+    del totals["records"]
     merge_parts(parts, "kept", output, config, features)
+    write_outcomes(output, [r for r in records if r["sr"] or config.keep == "all"])
     if config.keep_failed and totals["failed"]:
-        merge_parts(parts, "failed", output.parent / f"{output.name}_failed", config, features)
+        failed = output.parent / f"{output.name}_failed"
+        merge_parts(parts, "failed", failed, config, features)
+        write_outcomes(failed, [r for r in records if not r["sr"]])
     (output / "meta" / "collect_summary.json").write_text(json.dumps(totals, indent=1))
     return totals
+
+
+def new_summary() -> dict:
+    """Counts of a chunk (or of the whole collection) and the outcome of each episode, in job order."""
+    return {"episodes": 0, "kept": 0, "failed": 0, "samples": 0, "by_split": {s: [0, 0] for s in SPLITS}, "records": []}
+
+
+def add_summary(totals: dict, summary: dict) -> None:
+    """Adds a chunk's summary into ``totals``."""
+    for key in ("episodes", "kept", "failed", "samples"):
+        totals[key] += summary[key]
+    for s in SPLITS:
+        for j in range(2):
+            totals["by_split"][s][j] += summary["by_split"][s][j]
+    totals["records"] += summary["records"]
+
+
+def episode_outcome(record: EpisodeRecord) -> dict:
+    """What a user may clean a dataset by: the episode's split, env seed, SR, TR, end reason and length."""
+    return {
+        "split": record.job.split,
+        "env_seed": record.job.env_seed,
+        "sr": int(record.success),
+        "tr": round(record.tr, 4),
+        "end_reason": record.end_reason,
+        "length": record.num_frames,
+    }
+
+
+def write_outcomes(root: Path, records: list[dict]) -> None:
+    """``meta/collect_episodes.json``: one outcome per episode of the dataset at ``root``, by ``episode_index``.
+
+    LeRobot's own tools (``lerobot-edit-dataset``) do not carry this file to the datasets they write.
+    """
+    rows = [{"episode_index": i, **r} for i, r in enumerate(records)]
+    (Path(root) / OUTCOMES_FILE).write_text(json.dumps(rows, indent=1))
 
 
 def merge_parts(parts: Path, kind: str, root: Path, config: CollectConfig, features: dict) -> None:
@@ -282,11 +357,17 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     p.add_argument("--keep_failed", action="store_true")
     p.add_argument("--repo_id", default=d.repo_id)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument(
+        "--action_noise",
+        default="0,0,0",
+        help="std of Gaussian noise on the executed vx,vy,wz (m/s, m/s, rad/s); the labels stay the expert's",
+    )
     a = p.parse_args(argv)
     try:
         mix = tuple(float(w) for w in a.mix.split(":"))
     except ValueError:
         p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
+    noise = parse_triple(p, "--action_noise", a.action_noise)
     config = checked(
         p,
         lambda: CollectConfig(
@@ -303,10 +384,22 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
             keep_failed=a.keep_failed,
             repo_id=a.repo_id,
             overwrite=a.overwrite,
+            action_noise=noise,
         ),
     )
     checked(p, lambda: check_resumable(config))
     return config
+
+
+def parse_triple(parser: argparse.ArgumentParser, flag: str, text: str) -> tuple[float, float, float]:
+    """``"0.1,0,0.2"`` -> three floats, or the parser's one-line error (exit 2) naming ``flag``."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        parser.error(f"{flag} must be three comma-separated numbers for vx,vy,wz, got {text!r}")
+    return values
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -6,7 +6,7 @@ rollout as ``lerobot-eval``, batched over a vector env); each sub-env records it
 
     refertrack-eval --policy-path outputs/train/refertrack_tiny/checkpoints/last/pretrained_model \\
         --splits STT,DT,AT --image-size 128 --n-episodes 100 --batch-size 2 --device cpu
-    refertrack-eval --baseline servo --splits STT,DT,AT --image-size 128   # zero, servo or oracle (sim/baselines.py)
+    refertrack-eval --baseline servo --splits STT,DT,AT --image-size 128   # lerobot_refertrack/baselines, by name
 
 The catalog comes from the noisy detector with ByteTrack ids (``--detector sim``, the one expert data is collected
 with) unless ``--detector gt`` is given; tables from the ground-truth detector say so in their row label.
@@ -24,12 +24,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_refertrack.cli import ArgumentParser
+from lerobot_refertrack.cli import ArgumentParser, checked
 from lerobot_refertrack.sim.episodes import SPLITS
 from lerobot_refertrack.sim.metrics import BenchResult, aggregate, format_table
 
 NEW_ROLLOUT_OPTION = "lerobot_new_rollout"  # lerobot.envs.utils.NEW_ROLLOUT_OPTION (kept here to stay torch-free)
 ActFn = Callable[[dict, "object"], np.ndarray]  # (batched obs, vector env) -> (B, 3) actions
+ResetHook = Callable[[list[int], dict, "object"], None]  # (reset seeds, batched obs, vector env)
+StepHook = Callable[[dict, np.ndarray, np.ndarray], None]  # (vector info, done before the step, done after it)
 
 
 def collect_finals(vec, start_seed: int, n_episodes: int) -> list[dict]:
@@ -45,17 +47,85 @@ def collect_finals(vec, start_seed: int, n_episodes: int) -> list[dict]:
     return [wanted[s] for s in sorted(wanted)]
 
 
-def run_callable(vec, act: ActFn, n_episodes: int, start_seed: int = 0) -> list[dict]:
-    """Runs ``n_episodes`` in batches over the vector env with a numpy controller; returns their final infos."""
+def run_callable(
+    vec,
+    act: ActFn,
+    n_episodes: int,
+    start_seed: int = 0,
+    on_reset: ResetHook | None = None,
+    on_step: StepHook | None = None,
+) -> list[dict]:
+    """Runs ``n_episodes`` in batches over the vector env with a numpy controller; returns their final infos.
+
+    ``on_reset(seeds, obs, vec)`` runs after each batch's reset and ``on_step(info, done_before, done_now)`` after each
+    vector step (``done_before``: the sub-envs already finished before it, whose transitions are replays), so an
+    evaluator can record per-step facts without a loop of its own. A batch past ``n_episodes`` still runs its
+    ``num_envs`` seeds; only the first ``n_episodes`` are returned.
+    """
     n_envs = vec.num_envs
     for b in tqdm(range(0, n_episodes, n_envs), desc="episodes", leave=False):
         seeds = [start_seed + b + i for i in range(n_envs)]
         obs, _ = vec.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
+        if on_reset is not None:
+            on_reset(seeds, obs, vec)
         done = np.zeros(n_envs, dtype=bool)
         while not done.all():
-            obs, _, term, trunc, _ = vec.step(act(obs, vec))
+            obs, _, term, trunc, info = vec.step(act(obs, vec))
+            before = done.copy()
             done |= term | trunc
+            if on_step is not None:
+                on_step(info, before, done.copy())
     return collect_finals(vec, start_seed, n_episodes)
+
+
+def run_baseline(
+    name: str,
+    split: str,
+    n_episodes: int = 100,
+    image_size: int = 128,
+    detector: str = "sim",
+    start_seed: int = 0,
+    episode_length: int = 300,
+    progress: bool = True,
+) -> tuple[BenchResult, list[dict]]:
+    """Runs the baseline ``name`` of ``lerobot_refertrack.baselines`` (zero, servo, ibvs, oracle) on episodes
+    ``start_seed ..`` of the val suite of ``split``, one env; returns the aggregate and the per-episode final infos."""
+    import gymnasium as gym
+
+    import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
+    from lerobot_refertrack.baselines import make_baseline
+    from lerobot_refertrack.sim import GYM_NAMESPACE
+
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    ctrl = make_baseline(name)
+    env = gym.make(
+        f"{GYM_NAMESPACE}/{split}",
+        image_size=image_size,
+        detector=detector,
+        suite="val",
+        render_mode=None,
+        max_steps=episode_length,
+    )
+    finals: list[dict] = []
+    try:
+        bar = tqdm(range(start_seed, start_seed + n_episodes), desc=f"{name} {split}", unit="ep", disable=not progress)
+        for seed in bar:
+            obs, _ = env.reset(seed=seed)
+            ctrl.reset(obs, env)
+            done = False
+            while not done:
+                action, _ = ctrl.act(obs, env)
+                obs, _, terminated, truncated, info = env.step(action)
+                done = bool(terminated or truncated)
+            finals.append(
+                {k: info[k] for k in ("sr", "tr", "cr", "end_reason")} | {"seed": seed, "steps": env.unwrapped.t}
+            )
+            res = aggregate(finals)
+            bar.set_postfix(sr=f"{res.sr:.0f}", tr=f"{res.tr:.0f}", cr=f"{res.cr:.0f}")
+    finally:
+        env.close()
+    return aggregate(finals), finals
 
 
 def eval_lerobot_policy(
@@ -71,6 +141,7 @@ def eval_lerobot_policy(
     videos_dir: Path | None = None,
     max_videos: int = 0,
     episode_length: int = 300,
+    pixel_detector: str = "none",
 ) -> dict[str, tuple[BenchResult, list[dict]]]:
     """Evaluates a pretrained LeRobot policy on each split's val suite through ``lerobot_eval.eval_policy``."""
     import torch
@@ -98,6 +169,10 @@ def eval_lerobot_policy(
                 pretrained_path=policy_path,
                 preprocessor_overrides={"device_processor": {"device": device}},
             )
+            if pixel_detector != "none":  # the catalog from pixels, as on a robot (policy/processor_detector.py)
+                from lerobot_refertrack.policy.processor_detector import use_pixel_detector
+
+                use_pixel_detector(policy, pre, pixel_detector, policy_cfg.num_slots)
             env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
             with torch.no_grad():
                 eval_policy(
@@ -121,13 +196,13 @@ def eval_lerobot_policy(
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The arguments, validated before anything runs: a bad one exits 2 with one line on stderr."""
-    from lerobot_refertrack.sim.baselines import BASELINES
+    from lerobot_refertrack.baselines import BASELINES
     from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
 
     ap = ArgumentParser(prog="refertrack-eval", description="EVT-Bench SR / TR / CR per split on evt_track")
     who = ap.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy-path", help="a pretrained LeRobot policy directory or hub id")
-    who.add_argument("--baseline", choices=sorted(BASELINES), help="a reference controller of sim/baselines.py")
+    who.add_argument("--baseline", choices=sorted(BASELINES), help="a baseline of lerobot_refertrack/baselines")
     ap.add_argument("--splits", default="STT,DT,AT", help="comma-separated splits among STT, DT, AT")
     ap.add_argument("--image-size", type=int, default=384, help="camera side in pixels (the CPU setups use 128)")
     ap.add_argument("--n-episodes", type=int, default=100, help="episodes per split (the val suites hold 100)")
@@ -138,6 +213,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default="sim",
         help="'sim' (the noisy detector + ByteTrack the data was collected with; default), 'gt' (ground truth: "
         "label tables 'gt detector') or 'module:attr'",
+    )
+    ap.add_argument(
+        "--pixel-detector",
+        default="none",
+        help="'hog', 'yolo_evt' or 'yolo:<weights>[@px]': the policy's preprocessor builds the catalog from pixels "
+        "(as on a robot) instead of taking the env's",
     )
     ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
     ap.add_argument("--episode-length", type=int, default=300, help="step cap (EVT-Bench: 300; lower for smoke runs)")
@@ -157,6 +238,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--max-videos must be >= 0, got {args.max_videos}")
     if args.detector not in ("gt", "sim") and ":" not in args.detector:
         ap.error(f"--detector: unknown {args.detector!r}; expected 'sim', 'gt' or 'module:attr'")
+    if args.pixel_detector != "none":
+        from lerobot_refertrack.perception.detector import check_detector_spec
+
+        checked(ap, lambda: check_detector_spec(args.pixel_detector, "--pixel-detector"))
     if args.method is None:
         args.method = args.baseline or "policy"
     if args.detector == "gt":
@@ -167,8 +252,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     if args.baseline:
-        from lerobot_refertrack.sim.baselines import run_baseline
-
         res = {
             s: run_baseline(
                 args.baseline, s, args.n_episodes, args.image_size, args.detector, episode_length=args.episode_length
@@ -188,6 +271,7 @@ def main(argv: list[str] | None = None) -> None:
             videos_dir=args.videos_dir,
             max_videos=args.max_videos,
             episode_length=args.episode_length,
+            pixel_detector=args.pixel_detector,
         )
     print(format_table({s: r for s, (r, _) in res.items()}, method=args.method))
     if args.output:

@@ -80,11 +80,11 @@ def test_config_round_trip_is_stable(tmp_path):
     paper = RefertrackConfig(device="cpu")
     assert (paper.llm_name_or_path, paper.history_len, paper.num_slots, paper.refer_readout) == (
         "Qwen/Qwen3-4B",
-        31,
+        32,  # the paper's H = 31 history frames + the current one
         20,
         "token",
     )
-    assert paper.observation_delta_indices == list(range(-30, 1)) and paper.action_delta_indices == list(range(8))
+    assert paper.observation_delta_indices == list(range(-31, 1)) and paper.action_delta_indices == list(range(8))
 
 
 def test_policy_and_processor_token_ids_agree():
@@ -94,7 +94,7 @@ def test_policy_and_processor_token_ids_agree():
         tokenizer_name=cfg.tokenizer_source, vocab=cfg.tiny_vocab, num_slots=K, max_length=cfg.max_instruction_tokens
     )
     for text in INSTRUCTIONS + [schema.REFER_QA_PROMPT.format(caption="a man in a red jacket")]:
-        ids = step._tokenizer(text, add_special_tokens=False)["input_ids"]
+        ids = step.tokenizer(text, add_special_tokens=False)["input_ids"]
         assert ids == policy.tokenizer(text, add_special_tokens=False)["input_ids"]
         assert policy.tokenizer.unk_token_id not in ids, text  # the vocabulary covers instructions and the QA prompt
 

@@ -2,12 +2,12 @@
 instruction nor predicts anything, does not. If a change makes following trivial again (a target that stands still
 in front of the robot), the servo's bound fails; if it makes the oracle's data unusable, the oracle's does.
 
-The numbers are those of ``sim/baselines.py`` on the first 20 episodes of the packaged val suites at 128 px, with the
-evaluation's default detector (``sim``)."""
+The controllers are those of ``lerobot_refertrack/baselines``, on the first 20 episodes of the packaged val suites at
+128 px, with the evaluation's default detector (``sim``)."""
 
 import pytest
 
-from lerobot_refertrack.sim.baselines import run_baseline
+from lerobot_refertrack.sim.evaluate import run_baseline
 
 N = 20
 

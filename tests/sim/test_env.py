@@ -46,12 +46,13 @@ def test_the_robot_backs_up_as_fast_as_it_drives_forward(make_env):
     env.reset(seed=0)
     s = env.unwrapped.sim_state()
     assert s.limits.min_vx == -s.limits.max_velocity[0]
+    cfg = env.unwrapped.cfg
     for _ in range(3):
-        _, _, _, _, info = env.step(np.array([-1.5, 0.0, 0.0], np.float32))
+        _, _, _, _, info = env.step(np.array([cfg.min_vx, 0.0, 0.0], np.float32))
     robot = env.unwrapped.sim_state().robot
-    assert info["action_clipped"] == 0 and robot.command[0] == pytest.approx(-1.5)
-    if not info["blocked"]:  # three steps of the acceleration limit: -0.2, -0.4, -0.6 m/s
-        assert robot.velocity[0] == pytest.approx(-3 * env.unwrapped.cfg.max_acc[0] * env.unwrapped.cfg.dt)
+    assert info["action_clipped"] == 0 and robot.command[0] == pytest.approx(cfg.min_vx)
+    if not info["blocked"]:  # three steps of the acceleration limit (10 m/s^2: -1, -2, -3 m/s)
+        assert robot.velocity[0] == pytest.approx(max(cfg.min_vx, -3 * cfg.max_acc[0] * cfg.dt))
 
 
 def test_seeded_reset_gives_the_same_frames(make_env):
@@ -101,7 +102,8 @@ def test_nan_action_raises_and_out_of_range_is_clipped(make_env):
         env.step(np.zeros(2, np.float32))
     _, _, _, _, info = env.step(np.array([50.0, 0.0, -9.0], np.float32))
     assert info["action_clipped"] == 2
-    assert np.allclose(env.unwrapped.sim_state().robot.command, [1.5, 0.0, -1.5])
+    cfg = env.unwrapped.cfg
+    assert np.allclose(env.unwrapped.sim_state().robot.command, [cfg.max_vx, 0.0, -cfg.max_wz])
 
 
 def test_bad_config_gets_clear_errors():

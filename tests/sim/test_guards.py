@@ -20,7 +20,7 @@ def test_the_central_box_servo_does_not_track(split, max_sr):
 
 
 ORACLE_BELOW_TARGET = pytest.mark.xfail(
-    strict=True, reason="issue 7, open: the differential oracle reaches 60% SR on the first 20 DT val episodes"
+    strict=True, reason="issue 7, open: the differential oracle reaches 85% SR on the first 20 DT val episodes"
 )
 
 

@@ -32,7 +32,7 @@ class IBVSConfig:
     # 1/s: forward speed per metre of estimated depth error. A proportional law lags a walker by v / k_dist: 0.73 m at
     # evt_track's fastest walking speed (1.1 m/s), which keeps Z* + lag under EVT-Bench's 3 m following limit.
     k_dist: float = 1.5
-    max_vx: float = 1.5  # m/s: forward command limit (evt_track's own)
+    max_vx: float = 1.5  # m/s: forward command limit (evt_track's before it took EVT-Bench's 3.75; kept for this law)
     min_vx: float = -0.5  # m/s: backing-up limit
     max_wz: float = 1.2  # rad/s: yaw-rate limit
     search_wz: float = 0.6  # rad/s: turn rate towards the side the target was last seen on, while it is unseen

@@ -52,15 +52,17 @@ MIN_IMAGE_SIZE = 64  # below this a person at 3 m is a few pixels: too small to 
 @dataclass(frozen=True)
 class SimConfig:
     dt: float = 0.1  # seconds per step (10 Hz)
-    # EVT-Bench's robot moves 0.375 m per 0.1 s step forward or back (3.75 m/s, derived in docs/REFERTRACK.md, "EVT-Bench's
-    # motion and expert, from its code") and turns 0.157 rad per step (1.57 rad/s). Our earlier 1.5 m/s cap let a
-    # 1.32 m/s target outrun the oracle round doors and corners (DT oracle SR 60 -> 85 on the first 20 val episodes).
+    # EVT-Bench's robot moves 0.375 m per 0.1 s step forward or back (3.75 m/s, derived in docs/REFERTRACK.md,
+    # "EVT-Bench's motion and expert, from its code") and turns 0.157 rad per step (1.57 rad/s). Our earlier 1.5 m/s
+    # cap let a 1.32 m/s target outrun the oracle round doors and corners (DT oracle SR 60 -> 85 on the first 20 val
+    # episodes, 63 -> 72 on all 100).
     max_vx: float = 3.75  # m/s forward speed limit (EVT-Bench: 0.375 m per step)
     min_vx: float = -3.75  # m/s backward speed limit (EVT-Bench: backward as fast as forward)
-    max_vy: float = 0.5  # m/s lateral speed limit (either side; EVT-Bench: 0.25 m per step sideways, 2.5 m/s)
+    max_vy: float = 0.5  # m/s lateral speed limit (either side; EVT-Bench: 0.25 m sideways; the oracle uses none)
     max_wz: float = 1.57  # rad/s yaw-rate limit (either side; EVT-Bench: 0.157 rad per step)
     # Ours, on purpose: an acceleration limit (EVT-Bench has none), so that a policy's velocity is that of a base with
-    # mass; 10 m/s^2 reaches EVT-Bench's 3.75 m/s in 4 steps (2 m/s^2 cost the oracle 15-20 SR points on DT).
+    # mass; 10 m/s^2 reaches EVT-Bench's 3.75 m/s in 4 steps (oracle SR on the first 20 DT val episodes at 2.5 m/s:
+    # 50 with 2 m/s^2, 65 with 5, 80 with 10).
     max_acc: tuple[float, float, float] = (10.0, 10.0, 20.0)  # m/s^2, m/s^2, rad/s^2 acceleration limits
     # As EVT-Bench: only walls and furniture block the robot, people do not (and people never avoid the robot).
     # True makes distractors block it (a person walking into the robot still never pins it).

@@ -65,6 +65,25 @@ def test_converts_loads_and_runs_a_streaming_step(tmp_path):
     assert policy.memory.steps == 3
 
 
+def test_a_converted_checkpoint_serves_frames(tmp_path):
+    """refertrack-serve's runtime loads the converted folder by path and answers frames (catalog from HOG)."""
+    from lerobot_refertrack.serve.runtime import Runtime
+
+    rc, out = _convert(tmp_path)
+    assert rc == 0
+    rt = Runtime(str(out), detector="hog")
+    assert rt.config.token_vocabulary == "reference" and rt.num_slots == K
+    session = rt.new_session("Follow the person wearing a red top.")
+    rgb = torch.Generator().manual_seed(2)
+    for step in (1, 2):
+        frame = (torch.rand(IMG, IMG, 3, generator=rgb) * 255).to(torch.uint8).numpy()
+        reply = rt.step(session, frame)
+        assert reply["step"] == step and reply["memory_steps"] == step
+        assert torch.tensor(reply["waypoints"]).shape == (rt.config.num_waypoints, 3)
+        assert set(reply["command"]) == set(schema.ACTION_NAMES)
+        assert 0 <= reply["slot"] <= K and reply["no_exist"] == (reply["slot"] == K)
+
+
 def test_a_missing_key_is_named(tmp_path, capsys):
     state = reference_state_dict()
     del state["tvi.time_proj.1.bias"]

@@ -1,6 +1,10 @@
 """refertrack-convert on a synthetic reference checkpoint (tiny sizes, keys and shapes of the fact sheet)."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -82,6 +86,36 @@ def test_a_converted_checkpoint_serves_frames(tmp_path):
         assert torch.tensor(reply["waypoints"]).shape == (rt.config.num_waypoints, 3)
         assert set(reply["command"]) == set(schema.ACTION_NAMES)
         assert 0 <= reply["slot"] <= K and reply["no_exist"] == (reply["slot"] == K)
+
+
+def test_a_converted_checkpoint_runs_in_lerobot_rollout_from_pixels(tmp_path):
+    """With a detector in --base-config, the converted folder runs in LeRobot's own control loop on the sim robot."""
+    src = write_reference_folder(tmp_path / "src", None)
+    base = json.loads((src / "base_config.json").read_text()) | {"detector": "hog"}
+    (tmp_path / "base.json").write_text(json.dumps(base))
+    out = tmp_path / "out"
+    assert main(["--src", str(src), "--out", str(out), "--base-config", str(tmp_path / "base.json")]) == 0
+    metrics = tmp_path / "episodes.jsonl"
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-rollout"),
+        "--robot.type=evt_track_robot",
+        f"--robot.image_size={IMG * 2}",
+        "--robot.max_episode_steps=3",
+        f"--robot.metrics_path={metrics}",
+        f"--policy.path={out}",
+        "--task=Follow the person wearing a red top.",
+        "--duration=5",
+        "--fps=10",
+        "--device=cpu",
+        "--play_sounds=false",
+    ]
+    env = dict(
+        os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    )
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    episodes = [json.loads(line) for line in metrics.read_text().splitlines()]
+    assert episodes and episodes[0]["steps"] >= 1
 
 
 def test_a_missing_key_is_named(tmp_path, capsys):

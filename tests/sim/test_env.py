@@ -47,12 +47,11 @@ def test_the_robot_backs_up_as_fast_as_it_drives_forward(make_env):
     s = env.unwrapped.sim_state()
     assert s.limits.min_vx == -s.limits.max_velocity[0]
     cfg = env.unwrapped.cfg
-    for _ in range(3):
-        _, _, _, _, info = env.step(np.array([cfg.min_vx, 0.0, 0.0], np.float32))
+    _, _, _, _, info = env.step(np.array([cfg.min_vx, 0.0, 0.0], np.float32))
     robot = env.unwrapped.sim_state().robot
     assert info["action_clipped"] == 0 and robot.command[0] == pytest.approx(cfg.min_vx)
-    if not info["blocked"]:  # three steps of the acceleration limit (10 m/s^2: -1, -2, -3 m/s)
-        assert robot.velocity[0] == pytest.approx(max(cfg.min_vx, -3 * cfg.max_acc[0] * cfg.dt))
+    if not info["blocked"]:  # one step of the acceleration limit (10 m/s^2: -1 m/s; a few steps more reach a wall)
+        assert robot.velocity[0] == pytest.approx(max(cfg.min_vx, -cfg.max_acc[0] * cfg.dt))
 
 
 def test_seeded_reset_gives_the_same_frames(make_env):

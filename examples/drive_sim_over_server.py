@@ -44,7 +44,11 @@ def drive(
     env = gym.make(
         f"{GYM_NAMESPACE}/{split}", image_size=image_size, suite="val", render_mode=None, max_steps=episode_length
     )
-    pursuit = PursuitConfig(holonomic=True, max_vx=1.5, min_vx=-0.5, max_vy=0.5, max_wz=1.5)  # the sim's base
+    lim = env.unwrapped.limits  # the sim's base: pure pursuit commands within what it can execute
+    vmax = lim.max_velocity
+    pursuit = PursuitConfig(
+        holonomic=True, max_vx=float(vmax[0]), min_vx=float(lim.min_vx), max_vy=float(vmax[1]), max_wz=float(vmax[2])
+    )
     finals = []
     try:
         with RefertrackClient(url, token=token) as cli:

@@ -363,30 +363,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
         help="std of Gaussian noise on the executed vx,vy,wz (m/s, m/s, rad/s); the labels stay the expert's",
     )
     a = p.parse_args(argv)
-    try:
-        mix = tuple(float(w) for w in a.mix.split(":"))
-    except ValueError:
-        p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
-    noise = parse_triple(p, "--action_noise", a.action_noise)
-    config = checked(
-        p,
-        lambda: CollectConfig(
-            output=a.output,
-            num_episodes=a.num_episodes,
-            mix=mix,
-            image_size=a.image_size,
-            num_slots=a.num_slots,
-            workers=a.workers,
-            chunk_episodes=a.chunk_episodes,
-            seed=a.seed,
-            seed_start=a.seed_start,
-            max_episode_steps=a.max_episode_steps,
-            keep_failed=a.keep_failed,
-            repo_id=a.repo_id,
-            overwrite=a.overwrite,
-            action_noise=noise,
-        ),
-    )
+    config = config_from_args(p, a, keep_failed=a.keep_failed)
     checked(p, lambda: check_resumable(config))
     return config
 
@@ -400,6 +377,32 @@ def parse_triple(parser: argparse.ArgumentParser, flag: str, text: str) -> tuple
     if len(values) != 3:
         parser.error(f"{flag} must be three comma-separated numbers for vx,vy,wz, got {text!r}")
     return values
+
+
+def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields) -> CollectConfig:
+    """The ``CollectConfig`` of the arguments that ``refertrack-collect`` and ``refertrack-dagger`` share, plus
+    ``fields``; a bad value is the parser's one-line error (exit 2)."""
+    try:
+        mix = tuple(float(w) for w in a.mix.split(":"))
+    except ValueError:
+        p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
+    noise = parse_triple(p, "--action_noise", a.action_noise)
+    shared = dict(
+        output=a.output,
+        num_episodes=a.num_episodes,
+        mix=mix,
+        image_size=a.image_size,
+        num_slots=a.num_slots,
+        workers=a.workers,
+        chunk_episodes=a.chunk_episodes,
+        seed=a.seed,
+        seed_start=a.seed_start,
+        max_episode_steps=a.max_episode_steps,
+        repo_id=a.repo_id,
+        overwrite=a.overwrite,
+        action_noise=noise,
+    )
+    return checked(p, lambda: CollectConfig(**shared, **fields))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.data.collect import CollectConfig, collect, parse_triple
+from lerobot_refertrack.data.collect import CollectConfig, collect, config_from_args
 from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, num_slots_of, read_features
 from lerobot_refertrack.data.episode import NOISE_STREAM, EpisodeJob
 
@@ -108,32 +108,9 @@ def parse_args(argv: list[str] | None) -> tuple[CollectConfig, list[Path]]:
     a = p.parse_args(argv)
     if not (Path(a.policy_path) / "config.json").is_file():
         p.error(f"--policy_path {a.policy_path!r} is not a saved policy directory (no config.json)")
-    try:
-        mix = tuple(float(w) for w in a.mix.split(":"))
-    except ValueError:
-        p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
-    try:
-        config = CollectConfig(
-            output=a.output,
-            num_episodes=a.num_episodes,
-            mix=mix,
-            image_size=a.image_size,
-            num_slots=a.num_slots,
-            workers=a.workers,
-            chunk_episodes=a.chunk_episodes,
-            seed=a.seed,
-            seed_start=a.seed_start,
-            max_episode_steps=a.max_episode_steps,
-            repo_id=a.repo_id,
-            overwrite=a.overwrite,
-            keep="all",
-            action_noise=parse_triple(p, "--action_noise", a.action_noise),
-            policy_path=a.policy_path,
-            expert_mix=a.expert_mix,
-            policy_device=a.device,
-        )
-    except ValueError as err:
-        p.error(str(err))
+    config = config_from_args(
+        p, a, keep="all", policy_path=a.policy_path, expert_mix=a.expert_mix, policy_device=a.device
+    )
     return config, [Path(s.strip()) for s in a.aggregate.split(",") if s.strip()]
 
 

@@ -77,7 +77,7 @@ bench: $(STAMP)
 	$(VENV)/bin/refertrack-bench sim
 	$(VENV)/bin/refertrack-bench data
 
-# The whole path on a CPU in a few minutes (1.5 min on the idle 2-core dev machine): collect expert episodes and
+# The whole path on a CPU in a few minutes (1.8 min on the idle 2-core dev machine): collect expert episodes and
 # Refer-QA samples, mix them, train the tiny policy a little with lerobot-train, evaluate it with lerobot-eval, and
 # draw one episode with boxes.
 # The policy is barely trained: this shows the pipeline, not the method's numbers.

@@ -46,7 +46,6 @@ class GpuBenchConfig:
 
 def bench_config(gc: GpuBenchConfig):
     """The policy config: the preset at random weights; tiny uses the tiny frozen ViT pair (paper-class structure)."""
-    from lerobot.configs import FeatureType, PolicyFeature
 
     from lerobot_refertrack.policy import RefertrackConfig
 
@@ -65,13 +64,7 @@ def bench_config(gc: GpuBenchConfig):
         wrong_target_rate=0.0,
         **extra,
     )
-    s, k = cfg.image_size, cfg.num_slots
-    cfg.input_features = {
-        schema.IMAGE_KEY: PolicyFeature(type=FeatureType.VISUAL, shape=(3, s, s)),
-        schema.CATALOG_BOXES_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k, 4)),
-        schema.CATALOG_VALID_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k,)),
-    }
-    cfg.output_features = {schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+    cfg.set_camera_catalog_features(state=False)
     return cfg
 
 

@@ -59,18 +59,10 @@ class _Timer:
 
 
 def _make_policy(bc: BenchConfig, history: int, **overrides):
-    from lerobot.configs import FeatureType, PolicyFeature
-
     from lerobot_refertrack.policy import RefertrackConfig, RefertrackPolicy
 
     cfg = RefertrackConfig(preset=bc.preset, device=bc.device, history_len=history, **overrides)
-    s, k = cfg.image_size, cfg.num_slots
-    cfg.input_features = {
-        schema.IMAGE_KEY: PolicyFeature(type=FeatureType.VISUAL, shape=(3, s, s)),
-        schema.CATALOG_BOXES_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k, 4)),
-        schema.CATALOG_VALID_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k,)),
-    }
-    cfg.output_features = {schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+    cfg.set_camera_catalog_features(state=False)
     return RefertrackPolicy(cfg).to(bc.device).eval()
 
 

@@ -17,9 +17,7 @@ import sys
 from pathlib import Path
 
 import torch
-from lerobot.configs import FeatureType, PolicyFeature
 
-from lerobot_refertrack import schema
 from lerobot_refertrack.convert.keymap import NOT_CONVERTED, ConversionError, map_state_dict, unwrap_container
 
 WEIGHTS = "refertrack_qwen3_4b.pt"
@@ -99,14 +97,7 @@ def target_config(model_cfg: dict, base: dict, device: str):
         "waypoint_scale": (alpha_xy, alpha_xy, alpha_yaw),
     }
     cfg = RefertrackConfig(**fields)
-    k, s = cfg.num_slots, cfg.image_size
-    cfg.input_features = {
-        schema.IMAGE_KEY: PolicyFeature(type=FeatureType.VISUAL, shape=(3, s, s)),
-        schema.STATE_KEY: PolicyFeature(type=FeatureType.STATE, shape=(3,)),
-        schema.CATALOG_BOXES_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k, 4)),
-        schema.CATALOG_VALID_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k,)),
-    }
-    cfg.output_features = {schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+    cfg.set_camera_catalog_features()
     return cfg
 
 

@@ -429,6 +429,21 @@ class RefertrackConfig(PreTrainedConfig):
             decay_lr=self.lr_new * self.scheduler_decay_lr_ratio,
         )
 
+    def set_camera_catalog_features(self, state: bool = True, track_id: bool = False) -> None:
+        """The features ``lerobot-train`` would give a policy trained on our datasets, for building one without a
+        dataset: the square camera at ``image_size``, the catalog of ``num_slots`` rows (with the robot's measured
+        velocity if ``state``, the tracker ids if ``track_id``), and the 3-D velocity action."""
+        s, k = self.image_size, self.num_slots
+        inputs = {schema.IMAGE_KEY: PolicyFeature(type=FeatureType.VISUAL, shape=(3, s, s))}
+        if state:
+            inputs[schema.STATE_KEY] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
+        inputs[schema.CATALOG_BOXES_KEY] = PolicyFeature(type=FeatureType.STATE, shape=(k, 4))
+        inputs[schema.CATALOG_VALID_KEY] = PolicyFeature(type=FeatureType.STATE, shape=(k,))
+        if track_id:
+            inputs[schema.CATALOG_TRACK_ID_KEY] = PolicyFeature(type=FeatureType.STATE, shape=(k,))
+        self.input_features = inputs
+        self.output_features = {schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+
     def validate_features(self) -> None:
         if not self.input_features:  # not known yet (a bare config): the policy reads the schema keys directly
             return

@@ -12,9 +12,6 @@ import argparse
 from pathlib import Path
 
 import torch
-from lerobot.configs import FeatureType, PolicyFeature
-
-from lerobot_refertrack import schema
 
 
 def tiny_deploy_config(detector: str = "hog", image_size: int = 64, num_slots: int = 8, **overrides):
@@ -23,15 +20,7 @@ def tiny_deploy_config(detector: str = "hog", image_size: int = 64, num_slots: i
 
     base = dict(preset="tiny", device="cpu", detector=detector, image_size=image_size, num_slots=num_slots)
     cfg = RefertrackConfig(**(base | overrides))
-    k = cfg.num_slots
-    cfg.input_features = {
-        schema.IMAGE_KEY: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size)),
-        schema.STATE_KEY: PolicyFeature(type=FeatureType.STATE, shape=(3,)),
-        schema.CATALOG_BOXES_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k, 4)),
-        schema.CATALOG_VALID_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k,)),
-        schema.CATALOG_TRACK_ID_KEY: PolicyFeature(type=FeatureType.STATE, shape=(k,)),
-    }
-    cfg.output_features = {schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+    cfg.set_camera_catalog_features(track_id=True)
     return cfg
 
 

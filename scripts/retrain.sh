@@ -31,13 +31,16 @@ EVAL_EPISODES=${EVAL_EPISODES:-100}
 EPISODE_LENGTH=${EPISODE_LENGTH:-300}
 DETECTOR=${DETECTOR:-sim}
 BATCH_SIZE=${BATCH_SIZE:-16}
+SAVE_FREQ=${SAVE_FREQ:-}              # checkpoint every this many steps (empty: only the last)
+BASELINES=${BASELINES-zero,servo,ibvs,oracle}          # baselines of the results tables (empty: checkpoints only)
+INSTRUCTION_SETS=${INSTRUCTION_SETS-train heldout human}  # one table per set (empty: no evaluation)
 
 run() { echo "+ $*" >&2; "$@"; }
 cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_STEPS")
 ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
 train() {  # train <round> <mix root> <steps>
   run "$BIN/lerobot-train" --config_path=configs/train_tiny.json --dataset.root="$2" --steps="$3" \
-      --batch_size="$BATCH_SIZE" --save_freq="$3" --output_dir="$R/train$1"
+      --batch_size="$BATCH_SIZE" --save_freq="${SAVE_FREQ:-$3}" --output_dir="$R/train$1"
 }
 
 mkdir -p "$R"
@@ -57,11 +60,11 @@ for r in $(seq 1 "$DAGGER_ROUNDS"); do
   train "$r" "$R/mix$r" "$ROUND_STEPS"
 done
 
-methods="zero,servo,ibvs,oracle"
-for r in $(seq 0 "$DAGGER_ROUNDS"); do methods="$methods,round$r=$(ckpt "$r")"; done
-for set in train heldout human; do
+methods="$BASELINES"
+for r in $(seq 0 "$DAGGER_ROUNDS"); do methods="${methods:+$methods,}round$r=$(ckpt "$r")"; done
+for set in $INSTRUCTION_SETS; do
   run "$PY" -m lerobot_refertrack.bench.eval --methods "$methods" --splits STT,DT,AT --n-episodes "$EVAL_EPISODES" \
       --image-size "$IMAGE_SIZE" --num-slots "$NUM_SLOTS" --detector "$DETECTOR" --instructions "$set" \
       --episode-length "$EPISODE_LENGTH" --out "$R/eval_$set"
 done
-echo "tables: $R/eval_train/table.md $R/eval_heldout/table.md $R/eval_human/table.md" >&2
+for set in $INSTRUCTION_SETS; do echo "table: $R/eval_$set/table.md" >&2; done

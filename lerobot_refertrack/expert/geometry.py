@@ -54,6 +54,37 @@ def nearest_free_cell(blocked: np.ndarray, cell: tuple[int, int]) -> tuple[int, 
     return int(free[i, 0]), int(free[i, 1])
 
 
+def connected(blocked: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """Whether free cells ``a`` and ``b`` of ``blocked`` are joined by free cells (8-connected, as A* moves)."""
+    if blocked[a] or blocked[b]:
+        return False
+    labels, _ = ndimage.label(~blocked, structure=np.ones((3, 3), bool))
+    return bool(labels[a] == labels[b])
+
+
+def nearest_reachable_free(
+    blocked: np.ndarray, passable: np.ndarray, cell: tuple[int, int], max_cells: int = 2_000
+) -> tuple[int, int] | None:
+    """The free cell of ``blocked`` nearest to ``cell`` by a 4-connected walk through ``passable`` cells (so never
+    across a wall), visiting at most ``max_cells``; None when none is reached."""
+    rows, cols = blocked.shape
+    start = (min(max(int(cell[0]), 0), rows - 1), min(max(int(cell[1]), 0), cols - 1))
+    seen = {start}
+    frontier = [start]
+    while frontier and len(seen) <= max_cells:
+        nxt = []
+        for r, c in frontier:
+            if not blocked[r, c]:
+                return r, c
+            for dr, dc, _ in NEIGHBOURS[:4]:
+                q = (r + dr, c + dc)
+                if 0 <= q[0] < rows and 0 <= q[1] < cols and q not in seen and passable[q]:
+                    seen.add(q)
+                    nxt.append(q)
+        frontier = nxt
+    return None
+
+
 def astar(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], max_expansions: int = 200_000):
     """Shortest 8-connected path on a bool grid (``True`` = blocked), no corner cutting, octile heuristic.
 

@@ -2,15 +2,25 @@
 ``(vx, 0, wz)`` as the paper's expert (``OracleConfig.holonomic`` adds ``vy``).
 
 Each step:
-1. pursuit: with the target within ``pursuit_range``, in view past walls and people and a free straight line to it,
-   face it and hold ``follow_distance`` along the line (PD, the target's radial speed as feed-forward);
-2. otherwise the shortest path to the target (A* on the grid inflated by the robot radius, distractors as discs), its
-   goal the point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the
-   corner on a large turn), the heading along the path leaning towards a target in line of sight;
-3. back up, facing the target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining
-   route walked at its top speed (``predict_positions``), at its closing speed and more;
-4. a wall contact (forward commanded, no motion) backs the robot out for a few steps; acceleration smoothing within
-   the robot's limits.
+1. near the route end (the target has finished, or has at most ``end_range`` of route left; the episode ends 5-15
+   steps after it stops, and succeeds only with the target shown 1-3 m away): where the camera shows the target well
+   within ``end_min``-``end_max``, stand still facing it; else, out of straight reach, go to and hold a spot on rings
+   round the route's end point that sees it past walls and people (the target's width included) and keeps out of
+   its way;
+2. pursuit: with the target within ``pursuit_range``, in view past walls and people and a free straight line to it,
+   face it and hold ``follow_distance`` (``end_follow`` near the route end) along the line (PD, the target's radial
+   speed as feed-forward);
+3. otherwise the shortest path to the target (A* on the grid inflated by the robot radius, distractors as discs,
+   unless they close every way or make the path ``people_detour`` longer: people do not block the robot), its goal the
+   point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the corner
+   on a large turn), the heading along the path leaning towards a target in line of sight;
+4. never faster towards the target than the robot can stop from before ``stop_distance``; back up, facing the
+   target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining route walked at
+   its top speed (``predict_positions``), at its closing speed and more;
+5. a wall contact (forward commanded, no motion) backs the robot out for a few steps, a slide along a wall (measured
+   speed below the command) turns it before it drives on; acceleration smoothing within the robot's limits.
+
+Sight tests count walls ``view_margin`` thicker than the grid's cells (the rendered door frames hide more).
 
 Usage::
 
@@ -27,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lerobot_refertrack.expert import geometry as geo
+from lerobot_refertrack.sim.metrics import visible_px_bounds
 from lerobot_refertrack.sim.scene import line_of_sight, path_length, wrap_angle
 
 
@@ -52,6 +63,8 @@ class OracleConfig:
     path_spacing: float = 0.1  # m between densified path points
     lookahead: float = 0.7  # m along the path to the chased point
     max_turn: float = 0.7  # rad: a bend sharper than this within the lookahead makes the corner the chased point
+    people_detour: float = 3.0  # m: a path round the distractors this much longer than the static one is not taken
+    # (< 0: the static grid only where the distractors close every way)
     max_expansions: int = 60_000  # A* node budget per plan; beyond it the robot heads straight for the goal
     kp_lin: float = 1.5  # 1/s: speed per metre of remaining path
     kd_lin: float = 0.1  # s: damping on the change of remaining path length
@@ -60,6 +73,30 @@ class OracleConfig:
     feedforward: float = 1.0  # fraction of the target's velocity added to the translation command
     heading_stop: float = 1.2  # rad: a non-holonomic robot does not drive forward beyond this heading error
     accel_scale: float = 1.0  # fraction of the robot's acceleration limits used for smoothing
+    # The route end: the target stops at the last point of its route and the episode ends 5-15 steps later, where
+    # success needs it facing-visible within 1-3 m. With this little route left, the robot goes to and holds a spot
+    # near the end point that sees it (past walls and people, with the target's width) instead of the follow point.
+    end_range: float = 2.5  # m of the target's remaining route below which the robot heads for an end spot
+    end_radii: tuple[float, ...] = (1.4, 1.7, 2.0)  # m from the route's end point: the candidate spots' rings ...
+    end_angles: int = 24  # ... each with this many spots
+    end_follow: float = 1.6  # m: the pursuit's distance near the route end (inside the success band of 1-3 m)
+    end_min: float = 1.3  # m: the robot's own position is a good end spot from this far from the end point ...
+    end_max: float = 2.0  # ... up to this far (a short person's pixels fall below the facing bound beyond ~2.1 m)
+    end_view_halfwidth: float = 0.2  # m: a spot sees the end point and the points this far to either side of it
+    end_route_clearance: float = 0.7  # m: a spot keeps this far from the target's remaining route (not in its way)
+    end_hidden_cost: float = 3.0  # m added to a spot's distance when the robot has no line of sight to it
+    end_switch: float = 0.5  # m: the chosen spot is kept unless another is this much cheaper
+    end_keep_slack: float = 0.2  # m: a robot already holding at its spot keeps it this far outside the band (sight
+    # of the end point's centre only), so that a passing distractor does not send it off
+    end_keep_px: float = 1.5  # x the facing bound: the target this visible in the last frame, within the band, holds
+    end_release_px: float = 1.05  # x the facing bound: a robot holding that way holds on while the target shows this
+    end_shown_m: float = 0.3  # m: the target this near its end point has arrived (then it must be shown)
+    view_margin: float = 0.1  # m: walls count this much thicker for sight (the rendered door frames hide more than
+    # the grid's cells)
+    stop_decel: float = 4.0  # m/s^2: the speed towards the target is capped to stop from it before ...
+    stop_distance: float = 1.0  # m: ... this distance (plus the target's speed away)
+    block_slip: float = 0.3  # m/s: measured forward speed this far below the last command = slid along a wall ...
+    blocked_heading: float = 0.35  # rad: ... then no forward drive until the heading error is below this
     holonomic: bool = False  # False: differential commands (vx, 0, wz) as the paper's expert; True: also vy
 
     def __post_init__(self) -> None:
@@ -115,10 +152,14 @@ class OracleExpert:
         self._static_blocked = None
         self._tight_key = None
         self._tight_blocked = None
+        self._view_key = None
+        self._view_blocked = None
         self._prev_lin_err: float | None = None
         self._prev_ang_err: float | None = None
         self._prev_cmd = np.zeros(3)
         self._mode = ""
+        self._spot: np.ndarray | None = None  # the end spot chosen near the target's route end
+        self._end_hold = False  # the robot held at its end spot last step
         self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
         self._unstick = 0  # steps left of backing out of a wall contact
         self.last_info: dict = {}
@@ -141,11 +182,14 @@ class OracleExpert:
         return block_discs(self._static(state), state.grid, centres, radii)
 
     @staticmethod
-    def _leave_margin(blocked: np.ndarray, start: tuple[int, int]) -> tuple[int, int]:
-        """The planning start: the robot's cell, or the nearest free cell when it stands in an inflated margin."""
+    def _leave_margin(blocked: np.ndarray, start: tuple[int, int], walls: np.ndarray) -> tuple[int, int]:
+        """The planning start: the robot's cell, or, when it stands in an inflated margin, the nearest free cell it
+        can reach without crossing a wall cell of ``walls`` (any nearest free cell when none is reached)."""
         if not blocked[start]:
             return start
-        near = geo.nearest_free_cell(blocked, start)
+        near = geo.nearest_reachable_free(blocked, ~walls, start)
+        if near is None:
+            near = geo.nearest_free_cell(blocked, start)
         return start if near is None else near
 
     def _tight(self, state) -> np.ndarray:
@@ -179,17 +223,122 @@ class OracleExpert:
         here = np.hypot(*(centres - a).T) >= radii  # a person already touching the robot does not block its way out
         return not bool(((geo.segment_point_distance(a, end, centres) < radii) & here).any())
 
-    def _sees(self, state, xy: np.ndarray) -> bool:
-        """Whether the target is in view from ``xy``: no wall cell and no other person on the line of sight."""
-        grid, tgt = state.grid, np.asarray(state.target.position, dtype=np.float64)
-        if not line_of_sight(xy, tgt, grid):
+    def _view(self, state) -> np.ndarray:
+        """The static grid inflated by ``view_margin`` (for sight tests), cached per episode."""
+        key = id(state.grid.occupied)
+        if key != self._view_key:
+            self._view_blocked = geo.inflate(state.grid.occupied, self.config.view_margin / state.grid.resolution)
+            self._view_key = key
+        return self._view_blocked
+
+    def _view_clear(self, state, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether the segment ``a`` -> ``b`` crosses no cell of ``_view`` (the cells within ``view_margin`` of ``a``
+        and ``b`` are ignored: the robot or the person may stand in the thickened margin)."""
+        grid, blocked = state.grid, self._view(state)
+        d = float(np.hypot(*(b - a)))
+        n = max(2, int(np.ceil(d / (0.5 * grid.resolution))) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        pts = a[None] + t[:, None] * (b - a)[None]  # (n, 2)
+        rc = grid.world_to_cell(pts)
+        if not grid.in_bounds(rc).all():
+            return False
+        keep = (t * d > self.config.view_margin + grid.resolution) & ((1 - t) * d > self.config.view_margin)
+        return not bool(blocked[rc[keep, 0], rc[keep, 1]].any())
+
+    def _sees(self, state, xy: np.ndarray, point: np.ndarray | None = None, halfwidth: float = 0.0) -> bool:
+        """Whether ``point`` (the target by default) is in view from ``xy``: no wall cell and no other person on the
+        line of sight; with ``halfwidth``, also on the lines to the points that far to either side of it."""
+        tgt = np.asarray(state.target.position if point is None else point, dtype=np.float64)
+        ends = [tgt]
+        if halfwidth > 0:
+            d = tgt - xy
+            side = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-9) * halfwidth  # (2,) across the view
+            ends += [tgt + side, tgt - side]
+        if not all(self._view_clear(state, xy, e) for e in ends):
             return False
         others = [h for h in state.humans if not h.is_target]
         if not others:
             return True
         centres = np.array([h.position for h in others], dtype=np.float64)  # (P, 2)
         radii = np.array([h.radius for h in others]) + self.config.view_clearance  # (P,)
-        return not bool((geo.segment_point_distance(xy, tgt, centres) < radii).any())
+        return not any(bool((geo.segment_point_distance(xy, e, centres) < radii).any()) for e in ends)
+
+    def target_shown(self, state) -> float:
+        """The target's visible pixels in the last frame (ground-truth detections) over the metric's facing bound."""
+        det = state.detections
+        i = det.target_index
+        if i is None:
+            return 0.0
+        lo, _ = visible_px_bounds(int(det.image_wh[0]), int(det.image_wh[1]))
+        return float(det.visible_px[i]) / max(lo, 1.0)
+
+    def _good_end_spot(
+        self, state, xy: np.ndarray, end: np.ndarray, route: np.ndarray, lo: float, hi: float, halfwidth=None
+    ) -> bool:
+        """Whether the robot at ``xy`` would see the target at its route ``end``, ``lo``-``hi`` m from it, out of the
+        way of the ``route`` still to walk."""
+        c = self.config
+        d = float(np.hypot(*(end - xy)))
+        if not lo <= d <= hi:
+            return False
+        if len(route) > 1:
+            near = min(float(geo.segment_point_distance(a, b, xy[None])[0]) for a, b in zip(route[:-1], route[1:]))
+            if near < c.end_route_clearance:
+                return False
+        return self._sees(state, xy, end, c.end_view_halfwidth if halfwidth is None else halfwidth)
+
+    def in_end_phase(self, state) -> bool:
+        """Whether the target has finished its route or has at most ``end_range`` of it left (never when < 0)."""
+        c, tgt = self.config, state.target
+        if c.end_range < 0:
+            return False
+        return tgt.status == "finished" or path_length(np.asarray(tgt.remaining_route).reshape(-1, 2)) <= c.end_range
+
+    def end_spot(self, state) -> np.ndarray | None:
+        """Where to wait for the target at its route end: None while more than ``end_range`` of route is left; the
+        robot's own position when it is a good spot; else the cheapest free spot on the rings round the end point
+        that sees it (the previous choice kept unless another is ``end_switch`` cheaper); None when none does."""
+        c, tgt = self.config, state.target
+        route = np.asarray(tgt.remaining_route, dtype=np.float64).reshape(-1, 2)
+        if not self.in_end_phase(state):
+            self._spot = None
+            return None
+        end = route[-1]
+        p = np.asarray(state.robot.position, dtype=np.float64)
+        slack = c.end_keep_slack if self._end_hold else 0.0
+        # Sight by the grid alone holds the robot only while the target is still on its way: once it stands at its
+        # end, the camera must show it (the hold on the pixels, in ``act``).
+        arrived = tgt.status == "finished" or float(np.hypot(*(tgt.position - end))) <= c.end_shown_m
+        if arrived and self.target_shown(state) < 1.0:
+            pass
+        elif self._end_hold:  # already holding: kept with some slack
+            if self._good_end_spot(state, p, end, route, c.end_min - slack, c.end_max + slack, 0.0):
+                return p
+        elif self._good_end_spot(state, p, end, route, c.end_min, c.end_max):
+            return p
+        blocked, grid = self._static(state), state.grid
+        ang = np.arange(c.end_angles) * (2 * np.pi / c.end_angles)  # (A,)
+        ring = np.array([[np.cos(a), np.sin(a)] for a in ang])  # (A, 2)
+        cands = np.concatenate([end[None] + r * ring for r in c.end_radii])  # (R*A, 2)
+        rc = grid.world_to_cell(cands)
+        inside = grid.in_bounds(rc)
+        free = np.zeros(len(cands), bool)
+        free[inside] = ~blocked[rc[inside, 0], rc[inside, 1]]
+        best, best_cost, kept_cost = None, np.inf, np.inf
+        for xy in cands[free]:
+            if not self._good_end_spot(state, xy, end, route, 0.0, np.inf):
+                continue
+            cost = float(np.hypot(*(xy - p))) + (0.0 if line_of_sight(p, xy, grid) else c.end_hidden_cost)
+            if cost < best_cost:
+                best, best_cost = xy, cost
+        if self._spot is not None and self._good_end_spot(state, self._spot, end, route, 0.0, np.inf):
+            kept_cost = float(np.hypot(*(self._spot - p))) + (
+                0.0 if line_of_sight(p, self._spot, grid) else c.end_hidden_cost
+            )
+            if kept_cost <= best_cost + c.end_switch:
+                return self._spot
+        self._spot = best
+        return best
 
     def view_index(self, state, path: np.ndarray) -> int:
         """The goal on a path that ends at the target: walking back from the target, the first point at least
@@ -206,24 +355,58 @@ class OracleExpert:
         """A densified world path ``(M, 2)`` from the robot to the target over the inflated static grid (people do
         not block the robot, but it keeps clear of them), ending exactly on the target; the straight line when A*
         finds none."""
+        return self.plan_to(state, np.asarray(state.target.position, dtype=np.float64))
+
+    def plan_to(self, state, goal_xy: np.ndarray) -> np.ndarray:
+        """A densified world path ``(M, 2)`` from the robot to ``goal_xy``, as ``plan_to_target``."""
         c, grid = self.config, state.grid
-        blocked = self._blocked(state)
-        rows, cols = blocked.shape
-        start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
-        start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
-        if blocked[start]:  # in a margin: the path leaves from where the robot stands, through the margin around it
-            near = block_discs(np.zeros_like(blocked), grid, [state.robot.position], [c.margin_exit])
-            blocked = blocked & ~(near & ~self._tight(state))
-        start = self._leave_margin(blocked, start)
-        tgt = np.asarray(state.target.position, dtype=np.float64)
-        end = geo.nearest_free_cell(blocked, tuple(int(v) for v in grid.world_to_cell(tgt)))
-        cells = None if end is None else geo.astar(blocked, start, end, c.max_expansions)
-        if cells is None or len(cells) < 2:
-            pts = np.stack([state.robot.position, tgt])
-        else:
-            pts = grid.cell_to_world(cells)
-            pts[0], pts[-1] = state.robot.position, tgt
+        tgt = np.asarray(goal_xy, dtype=np.float64)
+        found: list[np.ndarray] = []
+        # The distractors kept clear of, and the static grid alone (people do not block the robot): the first unless
+        # the distractors close every way (a door) or make it more than people_detour longer.
+        for blocked in (self._blocked(state), self._static(state)):
+            rows, cols = blocked.shape
+            start = tuple(int(v) for v in grid.world_to_cell(state.robot.position))
+            start = (min(max(start[0], 0), rows - 1), min(max(start[1], 0), cols - 1))
+            if blocked[start]:  # in a margin: the path leaves from where the robot stands, through the margin round it
+                near = block_discs(np.zeros_like(blocked), grid, [state.robot.position], [c.margin_exit])
+                blocked = blocked & ~(near & ~self._tight(state))
+            start = self._leave_margin(blocked, start, grid.occupied)
+            end = geo.nearest_free_cell(blocked, tuple(int(v) for v in grid.world_to_cell(tgt)))
+            if end is None or not geo.connected(blocked, start, end):  # A* would search the whole grid in vain
+                continue
+            cells = geo.astar(blocked, start, end, c.max_expansions)
+            if cells is not None and len(cells) >= 2:
+                pts = grid.cell_to_world(cells)
+                pts[0], pts[-1] = state.robot.position, tgt
+                found.append(pts)
+                if c.people_detour < 0:
+                    break
+        if not found:
+            return geo.densify(np.stack([state.robot.position, tgt]), c.path_spacing)
+        pts = found[0]
+        if len(found) == 2 and path_length(found[0]) > path_length(found[1]) + c.people_detour:
+            pts = found[1]
         return geo.densify(pts, c.path_spacing)
+
+    def _follow_path(self, state, path: np.ndarray, p: np.ndarray):
+        """Chasing a fixed goal at the end of ``path`` (M, 2): the world velocity (2,) at the lookahead point (the
+        corner first on a sharp bend), PD on the path length left; returns (v_world, chase, remaining, to_chase,
+        n_chase)."""
+        c = self.config
+        i0 = geo.closest_index(path, p)
+        remaining = path_length(path[i0:]) + float(np.hypot(*(path[i0] - p)))
+        i_look = min(geo.lookahead_index(path, i0, c.lookahead), len(path) - 1)
+        i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
+        chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
+        to_chase = chase - p
+        n_chase = float(np.hypot(*to_chase))
+        u_chase = to_chase / n_chase if n_chase > 1e-6 else np.zeros(2)
+        speed = float(
+            geo.pd_command(np.array([remaining]), self._maybe(self._prev_lin_err), c.kp_lin, c.kd_lin, state.dt)[0]
+        )
+        self._prev_lin_err = remaining
+        return u_chase * max(speed, 0.0), chase, remaining, to_chase, n_chase
 
     def act(self, state) -> np.ndarray:
         """The body-frame velocity command ``(3,)`` float32 [vx, vy, wz] for this state (vy = 0 unless holonomic)."""
@@ -246,15 +429,35 @@ class OracleExpert:
         face_target = math.atan2(to_target[1], to_target[0])
         holonomic = c.holonomic and float(lim.max_velocity[1]) > 1e-6
 
-        if (
+        end_phase = self.in_end_phase(state)
+        slack = c.end_keep_slack if self._end_hold else 0.0
+        pursuit_ok = (
             dist <= c.pursuit_range
             and self._straight_free(state, p, tgt_xy, c.follow_distance)
             and self._sees(state, p)
-        ):
+        )
+        follow = c.end_follow if end_phase else c.follow_distance
+        spot = None
+        need_px = c.end_release_px if self._end_hold else c.end_keep_px
+        if end_phase and self.target_shown(state) >= need_px and c.end_min - slack <= dist <= c.end_max + slack:
+            spot = p  # the camera shows the target within the band near its route end: stay there
+        elif end_phase and not pursuit_ok:
+            spot = self.end_spot(state)
+        self._end_hold = False
+        if spot is not None and float(np.hypot(*(spot - p))) <= c.goal_tolerance:
+            # At a spot that sees the route end: stand, facing the target.
+            mode, goal, chase, remaining = "end_hold", p, tgt_xy, 0.0
+            self._end_hold = True
+            v_world, to_chase, n_chase = np.zeros(2), to_target, dist
+            self._prev_lin_err = None
+        elif spot is not None:
+            mode, goal = "end_go", spot
+            v_world, chase, remaining, to_chase, n_chase = self._follow_path(state, self.plan_to(state, spot), p)
+        elif pursuit_ok:
             # In view and nothing in the way: face the target and hold the distance along the line (a differential
             # robot then trails the target's own way round corners, camera on it).
             mode = "pursue"
-            goal, chase, remaining = tgt_xy + c.follow_distance * u_away, tgt_xy, dist - c.follow_distance
+            goal, chase, remaining = tgt_xy + follow * u_away, tgt_xy, dist - follow
             radial = -float(tgt_vel @ u_away) * c.feedforward  # the target's speed away from the robot (signed)
             speed = float(
                 geo.pd_command(np.array([remaining]), self._maybe(self._prev_lin_err), c.kp_lin, c.kd_lin, dt)[0]
@@ -289,6 +492,15 @@ class OracleExpert:
                 ff = tgt_vel * c.feedforward
                 v_world = u_chase * max(speed, 0.0) + (ff if float(u_chase @ ff) > 0 else 0.0)
         self._mode = mode
+        # Never faster towards the target than the robot can stop from before stop_distance (braking at stop_decel),
+        # plus the target's own speed away: a path that passes the target is driven, not rammed.
+        u_to = -u_away
+        away_speed = max(0.0, float(tgt_vel @ u_to))
+        cap = math.sqrt(2.0 * c.stop_decel * max(dist - c.stop_distance, 0.0)) + away_speed
+        v_to = float(v_world @ u_to)
+        if v_to > cap:
+            v_world = v_world - (v_to - cap) * u_to
+        v_to_target = float(v_world @ u_to)
         # backing up: the target is (or within the safety horizon will be) closer than backup_distance
         backup = min(dist, closest) < c.backup_distance
         if backup:
@@ -299,11 +511,21 @@ class OracleExpert:
                 v_world = v_world + (back - v_away) * u_away
             self._prev_lin_err = None
 
+        # A wall slid along (measured forward speed below the last command): the next commands start from the
+        # measured velocity, and the robot turns before it drives forward again.
+        slipped = float(robot.velocity[0]) < float(self._prev_cmd[0]) - c.block_slip and self._prev_cmd[0] > 0
+        moving = abs(float(robot.velocity[0])) > 0.05 or abs(float(robot.velocity[1])) > 0.05
+        pushed = float(self._prev_cmd[0]) > 0.2 and not moving  # forward commanded, no motion measured
+        if slipped:
+            self._prev_cmd = np.array([float(robot.velocity[0]), 0.0, float(self._prev_cmd[2])])
+
         # The heading: along the path while travelling forward to a goal ahead; facing the target (the camera must
         # keep it in view) when holding, backing up, or when the goal lies behind the robot (it reverses there).
         body = geo.world_to_body(v_world, yaw)
         reverse = body[0] < 0 and (backup or n_chase < c.reverse_within)
-        travelling = mode == "path" and not reverse and not holonomic
+        # (to an end spot nearer than reverse_within it stays facing the target: no turning back and forth on it)
+        near_spot = mode == "end_go" and n_chase < c.reverse_within
+        travelling = mode in ("path", "end_go") and not reverse and not holonomic and not near_spot
         desired_yaw = math.atan2(to_chase[1], to_chase[0]) if travelling and n_chase > 1e-6 else face_target
         if travelling and line_of_sight(p, tgt_xy, state.grid):  # keep the camera on the target where it can
             desired_yaw += float(np.clip(wrap_angle(face_target - desired_yaw), -c.view_bias, c.view_bias))
@@ -316,11 +538,12 @@ class OracleExpert:
             fwd = float(body[0])
             if travelling and abs(ang_err) > c.heading_stop:
                 fwd = 0.0
+            if slipped and abs(ang_err) > c.blocked_heading:
+                fwd = min(fwd, 0.0)
             v = np.array([fwd, 0.0])
 
         # Wall contact: forward commanded, no motion measured. Back out for a few steps (a replan follows).
-        moving = abs(float(robot.velocity[0])) > 0.05 or abs(float(robot.velocity[1])) > 0.05
-        self._stuck = self._stuck + 1 if float(self._prev_cmd[0]) > 0.2 and not moving else 0
+        self._stuck = self._stuck + 1 if pushed else 0
         if self._stuck >= c.stuck_steps:
             self._unstick, self._stuck = c.unstick_steps, 0
         if self._unstick > 0:
@@ -349,6 +572,7 @@ class OracleExpert:
             "goal": goal,
             "chase": chase,
             "closest_ahead": closest,
+            "v_to_target": v_to_target,  # m/s of the wanted world velocity towards the target, before backing up
         }
         return cmd.astype(np.float32)
 

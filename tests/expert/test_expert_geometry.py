@@ -98,3 +98,27 @@ def test_segment_point_distance_and_line_of_sight():
     assert not line_of_sight(np.array([0.1, 0.5]), np.array([1.5, 0.5]), grid)  # leaves the grid
     path = geo.densify(np.array([[0.0, 0.0], [2.0, 0.0]]), 0.5)
     assert geo.point_at_distance_from_end(path, 1.2) == 1
+
+
+def test_nearest_reachable_free_never_crosses_a_wall():
+    walls = np.zeros((20, 20), bool)
+    walls[:, 10] = True  # a wall down the middle, no gap
+    blocked = geo.inflate(walls, 3)  # the robot's margins: columns 7..13
+    start = (10, 8)  # in the margin left of the wall
+    near = geo.nearest_reachable_free(blocked, ~walls, start)
+    assert near is not None and near[1] < 10 and not blocked[near]  # on the robot's side
+    anywhere = geo.nearest_free_cell(blocked, (10, 9))
+    assert anywhere is not None and not blocked[anywhere]
+    sealed = np.ones((5, 5), bool)
+    sealed[2, 2] = False
+    assert geo.nearest_reachable_free(np.ones((5, 5), bool), ~sealed, (2, 2)) is None
+
+
+def test_connected():
+    blocked = np.zeros((10, 10), bool)
+    blocked[:, 5] = True
+    assert geo.connected(blocked, (0, 0), (9, 4))
+    assert not geo.connected(blocked, (0, 0), (0, 9))
+    blocked[7, 5] = False  # a gap
+    assert geo.connected(blocked, (0, 0), (0, 9))
+    assert not geo.connected(blocked, (0, 5), (0, 9))  # a blocked end

@@ -24,7 +24,8 @@ def make_state(robot_xy, robot_yaw, target_xy, target_yaw=0.0, walking=False, wa
         velocity=vel,
         is_target=True,
         status="walking" if walking else "paused",
-        remaining_route=np.asarray([target_xy], float),
+        # 10 m of route still ahead (a one-point route is a target at its route end)
+        remaining_route=np.asarray([target_xy, np.add(target_xy, [10 * np.cos(target_yaw), 10 * np.sin(target_yaw)])]),
         attributes={},
         radius=0.25,
         max_speed=1.2 if walking else 0.0,
@@ -53,7 +54,7 @@ def test_backs_up_when_the_target_is_too_close():
     assert ex.last_info["mode"] == "backup" and cmd[0] < 0
 
 
-STILL = OracleConfig(stuck_steps=10**6)  # a hand-made state never moves: no wall-contact recovery
+STILL = OracleConfig(stuck_steps=10**6, block_slip=np.inf)  # a hand-made state never moves: no wall recovery
 
 
 def test_drives_towards_a_far_target_and_faces_it():
@@ -71,7 +72,9 @@ def test_pursues_a_target_in_view_and_backs_up_when_it_walks_at_the_robot():
     assert ex.last_info["mode"] == "pursue" and cmd[0] > 0.2 and cmd[1] == 0.0
     ex.reset()
     state = make_state([1.0, 3.0], 0.0, [2.3, 3.0], target_yaw=np.pi, walking=True)  # walks at the robot
-    state = replace(state, humans=(replace(state.target, remaining_route=np.array([[2.3, 3.0], [0.5, 3.0]])),))
+    state = replace(
+        state, humans=(replace(state.target, remaining_route=np.array([[2.3, 3.0], [0.5, 3.0], [0.5, 9.0]])),)
+    )
     for _ in range(12):
         cmd = ex.act(state)
     assert ex.last_info["mode"] == "backup" and cmd[0] < -0.4  # reversing, beyond the old -0.5 m/s limit soon
@@ -133,3 +136,79 @@ def test_block_discs_matches_a_full_grid_check():
     for c, r in zip(centres, radii):
         want |= np.hypot(xy[..., 0] - c[0], xy[..., 1] - c[1]) <= r
     assert np.array_equal(out, want) and want.sum() > 10
+
+
+def _finished(state, visible_px):
+    """``state`` with its target standing at its route end, shown with ``visible_px`` pixels in a 64x64 frame."""
+    tgt = replace(
+        state.target,
+        status="finished",
+        velocity=np.zeros(2),
+        max_speed=1.2,
+        remaining_route=state.target.position[None],
+    )
+    det = state_mod.Detections(
+        np.array([[20, 10, 30, 50]], np.float32),
+        np.array([0], np.int64),
+        np.array([visible_px], np.int64),
+        np.array([True]),
+        (64, 64),
+    )
+    return replace(state, humans=(tgt,), detections=det)
+
+
+def test_holds_where_it_sees_the_target_at_its_route_end():
+    ex = OracleExpert(STILL)
+    s = _finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=400)  # 1.7 m, well over the facing bound
+    for _ in range(3):
+        cmd = ex.act(s)
+    assert ex.last_info["mode"] == "end_hold" and cmd[0] == 0.0  # not closing to the 1.2 m follow distance
+    ex.reset()
+    hidden = _finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=10)  # barely in the frame
+    ex.act(hidden)
+    assert ex.last_info["mode"] == "pursue"  # in line of sight: the pursuit (at the end distance) goes on
+
+
+def test_goes_to_a_spot_that_sees_the_route_end_past_a_wall():
+    ex = OracleExpert(STILL)
+    s = _finished(make_state([1.5, 3.0], 0.0, [3.5, 3.0], wall_x=2.5), visible_px=0)
+    ex.act(s)
+    assert ex.last_info["mode"] == "end_go"
+    spot = ex.last_info["goal"]
+    end = s.target.position
+    assert 1.4 <= np.hypot(*(spot - end)) <= 2.2 and spot[0] > 2.5  # on the target's side of the wall
+    assert ex._sees(s, spot, end, ex.config.end_view_halfwidth)
+
+
+def test_end_phase_starts_within_end_range_of_the_route_end():
+    ex = OracleExpert()
+    s = make_state([1.0, 3.0], 0.0, [2.0, 3.0], walking=True)
+    far = replace(s.target, remaining_route=np.array([[2.0, 3.0], [5.0, 3.0]]))  # 3 m left
+    near = replace(s.target, remaining_route=np.array([[2.0, 3.0], [4.0, 3.0]]))  # 2 m left
+    assert not ex.in_end_phase(replace(s, humans=(far,)))
+    assert ex.in_end_phase(replace(s, humans=(near,)))
+    assert not OracleExpert(OracleConfig(end_range=-1.0)).in_end_phase(replace(s, humans=(near,)))
+
+
+def test_never_drives_at_the_target_faster_than_it_can_stop():
+    s = make_state([1.0, 3.0], 0.0, [3.0, 3.0])  # 2 m ahead, standing, in view: the pursuit wants 1.2 m/s
+    free = OracleExpert(replace(STILL, stop_distance=0.0))
+    free.act(s)
+    capped = OracleExpert(replace(STILL, stop_distance=1.9))  # stop 1.9 m short at 4 m/s^2: at most 0.89 m/s now
+    capped.act(s)
+    cap = np.sqrt(2 * capped.config.stop_decel * (2.0 - 1.9))
+    assert free.last_info["v_to_target"] > cap + 0.1
+    assert capped.last_info["v_to_target"] == pytest.approx(cap)
+
+
+def test_plans_past_people_who_close_every_way():
+    s = make_state([1.5, 3.0], 0.0, [3.5, 3.0], wall_x=2.5)  # the wall's gaps: y < 1.5 and y > 4.5
+    people = tuple(
+        replace(s.target, id=i, is_target=False, position=np.array(xy), status="paused", velocity=np.zeros(2))
+        for i, xy in ((1, [2.5, 0.8]), (2, [2.5, 5.2]))  # one in each gap
+    )
+    s = replace(s, humans=(s.target, *people))
+    path = OracleExpert().plan_to_target(s)
+    cells = s.grid.world_to_cell(path)
+    assert not s.grid.occupied[cells[:, 0], cells[:, 1]].any()  # through a gap, not the straight line through the wall
+    assert np.hypot(*(path[-1] - s.target.position)) < 1e-9

@@ -523,9 +523,7 @@ class OracleExpert:
         # keep it in view) when holding, backing up, or when the goal lies behind the robot (it reverses there).
         body = geo.world_to_body(v_world, yaw)
         reverse = body[0] < 0 and (backup or n_chase < c.reverse_within)
-        # (to an end spot nearer than reverse_within it stays facing the target: no turning back and forth on it)
-        near_spot = mode == "end_go" and n_chase < c.reverse_within
-        travelling = mode in ("path", "end_go") and not reverse and not holonomic and not near_spot
+        travelling = mode in ("path", "end_go") and not reverse and not holonomic
         desired_yaw = math.atan2(to_chase[1], to_chase[0]) if travelling and n_chase > 1e-6 else face_target
         if travelling and line_of_sight(p, tgt_xy, state.grid):  # keep the camera on the target where it can
             desired_yaw += float(np.clip(wrap_angle(face_target - desired_yaw), -c.view_bias, c.view_bias))

@@ -18,7 +18,7 @@ import numpy as np
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
-from lerobot_refertrack.perception.catalog import Catalog, build_catalog, shuffle_catalog
+from lerobot_refertrack.perception.catalog import labeled_catalog
 from lerobot_refertrack.perception.sim_detector import SimDetector, SimDetectorConfig
 
 SHUFFLE_STREAM = 17  # rng stream id of the catalog shuffle: rng(seed, episode, step, SHUFFLE_STREAM)
@@ -55,29 +55,6 @@ def attribute_ids(attributes: dict) -> np.ndarray:
         if value is not None and value in schema.ATTRIBUTES[name]:
             out[k] = schema.ATTRIBUTES[name].index(value)
     return out
-
-
-def labeled_catalog(
-    boxes_px: np.ndarray,
-    track_ids: np.ndarray,
-    sources: np.ndarray,
-    target_id: int,
-    image_wh: tuple[int, int],
-    num_slots: int,
-    rng: np.random.Generator,
-) -> tuple[Catalog, int]:
-    """The shuffled top-K catalog of one frame and the target's slot in it (``num_slots`` when absent)."""
-    rows = build_catalog(boxes_px, image_wh, num_slots, np.arange(len(boxes_px)))  # track_id holds the input row
-    shuffled = shuffle_catalog(rows, rng)
-    src_row = shuffled.track_id  # (K,) input row per slot, -1 padding
-    real = src_row >= 0
-    tid = np.full(num_slots, -1, dtype=np.int64)
-    tid[real] = np.asarray(track_ids, dtype=np.int64)[src_row[real]]
-    src = np.full(num_slots, -2, dtype=np.int64)  # (K,) gt id behind each slot; -1 false positive, -2 padding
-    src[real] = np.asarray(sources, dtype=np.int64)[src_row[real]]
-    hit = np.flatnonzero(src == target_id)
-    slot = int(hit[0]) if hit.size else num_slots
-    return Catalog(boxes=shuffled.boxes, valid=shuffled.valid, track_id=tid), slot
 
 
 class Driver(Protocol):

@@ -85,3 +85,32 @@ def shuffle_catalog(catalog: Catalog, rng: np.random.Generator) -> Catalog:
     """Permutes all K rows (padding included), as the paper does in training, deterministically for ``rng``."""
     perm = rng.permutation(catalog.num_slots)
     return Catalog(boxes=catalog.boxes[perm], valid=catalog.valid[perm], track_id=catalog.track_id[perm])
+
+
+def labeled_catalog(
+    boxes_px: np.ndarray,
+    track_ids: np.ndarray,
+    sources: np.ndarray,
+    target_id: int,
+    image_wh: tuple[int, int],
+    num_slots: int,
+    rng: np.random.Generator | None = None,
+) -> tuple[Catalog, int]:
+    """The top-K catalog of one frame and the target's slot in it (``num_slots`` when absent).
+
+    boxes_px (M, 4) pixel xyxy, track_ids (M,) tracker ids, sources (M,) the ground-truth person id behind each box
+    (-1 for a false positive), target_id the target's person id. With ``rng`` the rows are shuffled
+    (``shuffle_catalog``: the data collector's training catalogs); without, they keep ``build_catalog``'s order, so
+    the catalog equals ``build_catalog(boxes_px, image_wh, num_slots, track_ids)`` (the env's).
+    """
+    rows = build_catalog(boxes_px, image_wh, num_slots, np.arange(len(boxes_px)))  # track_id holds the input row
+    shuffled = rows if rng is None else shuffle_catalog(rows, rng)
+    src_row = shuffled.track_id  # (K,) input row per slot, -1 padding
+    real = src_row >= 0
+    tid = np.full(num_slots, -1, dtype=np.int64)
+    tid[real] = np.asarray(track_ids, dtype=np.int64)[src_row[real]]
+    src = np.full(num_slots, -2, dtype=np.int64)  # (K,) gt id behind each slot; -1 false positive, -2 padding
+    src[real] = np.asarray(sources, dtype=np.int64)[src_row[real]]
+    hit = np.flatnonzero(src == target_id)
+    slot = int(hit[0]) if hit.size else num_slots
+    return Catalog(boxes=shuffled.boxes, valid=shuffled.valid, track_id=tid), slot

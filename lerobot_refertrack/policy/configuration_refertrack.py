@@ -46,6 +46,7 @@ VISION_FUSIONS = ("dino_siglip", "siglip_dino")
 FRAME_PADDINGS = ("center", "corner")
 RESIZE_MODES = ("bicubic", "bilinear")
 HISTORY_BOX_PADDINGS = ("earliest", "zero")
+TVBI_BOXES = ("referred", "ground_truth")
 DINO_FAMILIES = ("dinov2", "dinov3")
 REFERENCE_WAYPOINT_STEPS = (0, 1, 2, 3, 5, 6, 7, 8)  # the reference keeps 8 of the 9 poses 0..8: origin, step 4 skipped
 
@@ -228,6 +229,10 @@ class RefertrackConfig(PreTrainedConfig):
     use_refer_cot: bool = True  # emit the Refer-CoT slot token before <act> (ablation switch; off: the FIFO gets
     # observation.target.box when the batch has it (the paper's "oracle boxes" row), else zeros)
     use_tvbi: bool = True  # add P_bbox(referred box) to history indicators (ablation switch)
+    # what select_action pushes into the FIFO of TVBI boxes: "referred" = the catalog row it referred to (the
+    # method); "ground_truth" = the batch's observation.target.box (the paper's ablation "TVBI from ground-truth
+    # boxes"; needs the env's expose_target_box). It still refers and acts as usual. Evaluation only.
+    tvbi_boxes: str = "referred"
     fallback_stop: bool = True  # command zero velocity when the answer is <NO_EXIST>
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
@@ -352,6 +357,11 @@ class RefertrackConfig(PreTrainedConfig):
             ("tiny_dino_family", DINO_FAMILIES),
         ):
             self._choice(name, allowed)
+        self._choice("tvbi_boxes", TVBI_BOXES)
+        if self.tvbi_boxes == "ground_truth" and not self.use_tvbi:
+            raise ValueError(
+                "tvbi_boxes='ground_truth' needs use_tvbi=True: without TVBI the history boxes are never read"
+            )
         self._check_waypoint_steps()
         check_detector_spec(self.detector, "detector")
         for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):

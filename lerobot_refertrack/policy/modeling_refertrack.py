@@ -51,7 +51,7 @@ from lerobot_refertrack.policy.tokenizer import (
     slot_token,
     special_token_ids,
 )
-from lerobot_refertrack.policy.validation import check_catalog, check_finite
+from lerobot_refertrack.policy.validation import check_catalog, check_finite, target_box_of
 from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
 
 LANG_TOKENS_KEY = "observation.language.tokens"  # (B, Li) int64, left-padded instruction ids (the preprocessor's)
@@ -697,7 +697,11 @@ class RefertrackPolicy(PreTrainedPolicy):
             box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
         waypoints = self.planner(h_act)  # (B, M, 3)
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
-        self.memory.push(coarse_now, box, images)
+        if cfg.tvbi_boxes == "ground_truth":  # the ablation: the FIFO gets the target's true box, not the referred one
+            fifo_box = target_box_of(batch, b, schema.TARGET_BOX_KEY, "tvbi_boxes='ground_truth'").to(dev)  # (B, 4)
+        else:
+            fifo_box = box  # (B, 4) the referred row, zeros for <NO_EXIST>
+        self.memory.push(coarse_now, fifo_box, images)
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
         if schema.CATALOG_TRACK_ID_KEY in batch:  # the tracker id of the chosen person, -1 for <NO_EXIST>
             tid = batch[schema.CATALOG_TRACK_ID_KEY].to(dev).long().view(b, -1)

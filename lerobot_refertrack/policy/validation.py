@@ -48,3 +48,17 @@ def check_catalog(boxes: torch.Tensor, valid: torch.Tensor, num_slots: int, key:
 def check_finite(x: torch.Tensor, key: str) -> None:
     if not torch.isfinite(x).all():
         raise ValueError(f"{key} contains NaN or inf values (shape {tuple(x.shape)})")
+
+
+def target_box_of(batch: dict, b: int, key: str, why: str) -> torch.Tensor:
+    """The batch's ground-truth target box under ``key`` as (B, 4), checked: present, (B, 4) (or (4,) for one row),
+    finite, normalized (zeros = not seen). ``why`` names what needs it, for the error."""
+    if key not in batch:
+        raise ValueError(f"{why} needs {key!r} in the batch (the target's catalog box), got keys {sorted(batch)}")
+    box = torch.as_tensor(batch[key]).float()
+    if box.shape == (4,) and b == 1:
+        box = box.unsqueeze(0)
+    if box.shape != (b, 4):
+        raise ValueError(f"{key} must be (B, 4) = ({b}, 4) normalized xyxy, got {tuple(box.shape)}")
+    check_catalog(box.unsqueeze(1), (box.abs().sum(-1, keepdim=True) > 0).float(), 1, key)
+    return box

@@ -35,6 +35,10 @@ class EvtTrackEnvConfig(EnvConfig):
     phrasing: str = "train"  # instruction phrasing set: "train" or "heldout"
     episode_length: int = 300  # step cap (EVT-Bench: 300)
     render_mode: str = "rgb_array"  # render() gives the camera beside the top-down map
+    # True adds the target's catalog box ("target.box" -> observation.target.box; zeros when it is not in the
+    # catalog) for the ablation "TVBI from ground-truth boxes" (--policy.tvbi_boxes=ground_truth). Off: the
+    # observation, its space and every number stay as they were.
+    expose_target_box: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(
         default_factory=lambda: {
@@ -71,6 +75,9 @@ class EvtTrackEnvConfig(EnvConfig):
             "catalog.valid": PolicyFeature(type=FeatureType.STATE, shape=(K,)),
             "catalog.track_id": PolicyFeature(type=FeatureType.STATE, shape=(K,)),
         }
+        if self.expose_target_box:
+            self.features["target.box"] = PolicyFeature(type=FeatureType.STATE, shape=(4,))
+            self.features_map["target.box"] = schema.TARGET_BOX_KEY
 
     @property
     def package_name(self) -> str:
@@ -86,6 +93,7 @@ class EvtTrackEnvConfig(EnvConfig):
             "phrasing": self.phrasing,
             "max_steps": self.episode_length,
             "render_mode": self.render_mode,
+            "expose_target_box": self.expose_target_box,
         }
 
     def make_one(self) -> gym.Env:

@@ -4,7 +4,11 @@ Observation (a ``Dict`` space; LeRobot's ``preprocess_observation`` maps it onto
 - ``pixels/front``: (H, W, 3) uint8 forward camera, hfov 90 -> ``observation.images.front``;
 - ``agent_pos``: (3,) float32 measured body velocity ``[vx, vy, wz]`` -> ``observation.state``;
 - ``catalog.boxes`` (K, 4) float32, ``catalog.valid`` (K,) float32, ``catalog.track_id`` (K,) int64 ->
-  ``observation.catalog.*`` (LeRobot casts them to float32 on the way).
+  ``observation.catalog.*`` (LeRobot casts them to float32 on the way);
+- ``target.box`` (4,) float32, only with ``expose_target_box=True`` (off by default) -> ``observation.target.box``:
+  the target's row of this frame's catalog (normalized like it), zeros when the detector missed the target or it fell
+  out of the top K, labelled as the data collector labels it (``perception.catalog.labeled_catalog`` on the
+  detector's ground-truth sources). For the ablation "TVBI from ground-truth boxes" (``RefertrackConfig.tvbi_boxes``).
 The instruction is ``env.task_description`` (also ``env.task``).
 
 Action: ``[vx, vy, wz]`` in m/s, m/s, rad/s, body frame, at 10 Hz. A non-finite action raises ``ValueError``; values
@@ -30,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import gymnasium as gym
 import numpy as np
 
-from lerobot_refertrack.perception.catalog import build_catalog
+from lerobot_refertrack.perception.catalog import build_catalog, labeled_catalog
 from lerobot_refertrack.sim import metrics as M
 from lerobot_refertrack.sim.episodes import (
     EpisodeConfig,
@@ -125,6 +129,7 @@ class EvtTrackEnv(gym.Env):
         render_mode: str | None = "rgb_array",
         max_steps: int | None = None,
         config: SimConfig | None = None,
+        expose_target_box: bool = False,
     ) -> None:
         super().__init__()
         self.split = check_split(task)
@@ -146,6 +151,12 @@ class EvtTrackEnv(gym.Env):
             render_mode,
         )
         self.detector = resolve_detector(detector)
+        self.expose_target_box = bool(expose_target_box)
+        if self.expose_target_box and self.detector is not gt_detector and not hasattr(self.detector, "last_sources"):
+            raise ValueError(
+                f"expose_target_box needs a detector that reports the ground-truth person behind each box ('gt', or "
+                f"one with a last_sources attribute as 'sim' has), got {detector!r}"
+            )
         if hasattr(self.detector, "set_image_size"):  # a detector model whose thresholds scale with the frame
             self.detector.set_image_size(int(image_size), int(image_size))
         self.suite = load_suite(self.split, suite) if suite else None
@@ -164,6 +175,8 @@ class EvtTrackEnv(gym.Env):
                 "catalog.track_id": gym.spaces.Box(-1, np.iinfo(np.int32).max, (K,), np.int64),
             }
         )
+        if self.expose_target_box:
+            self.observation_space["target.box"] = gym.spaces.Box(0.0, 1.0, (4,), np.float32)
         self.action_space = gym.spaces.Box(self.action_low, self.action_high, (3,), np.float32)
         self.limits = RobotLimits(
             max_velocity=self.action_high.astype(np.float64), min_vx=c.min_vx, max_acceleration=np.array(c.max_acc)
@@ -378,14 +391,23 @@ class EvtTrackEnv(gym.Env):
         self.detections: Detections = det
         self.target_px = w.visible_px_of(self.humans[0].id)
         boxes, ids = self.detector(det.boxes_px, det.ids, det.visible_px, self._det_rng)
-        cat = build_catalog(np.asarray(boxes), (self.image_size, self.image_size), self.num_slots, np.asarray(ids))
-        return {
+        boxes, ids, wh = np.asarray(boxes), np.asarray(ids), (self.image_size, self.image_size)
+        if self.expose_target_box:  # the same catalog (unshuffled), plus the target's row in it
+            sources = ids if self.detector is gt_detector else np.asarray(self.detector.last_sources)
+            cat, slot = labeled_catalog(boxes, ids, sources, self.humans[0].id, wh, self.num_slots)
+        else:
+            cat = build_catalog(boxes, wh, self.num_slots, ids)
+        obs = {
             "pixels": {"front": rgb.copy()},
             "agent_pos": self.robot_vel.astype(np.float32),
             "catalog.boxes": cat.boxes,
             "catalog.valid": cat.valid,
             "catalog.track_id": cat.track_id,
         }
+        if self.expose_target_box:
+            found = slot < self.num_slots
+            obs["target.box"] = cat.boxes[slot].copy() if found else np.zeros(4, dtype=np.float32)  # (4,)
+        return obs
 
     def _info(self, final: dict | None) -> dict:
         si = getattr(self, "_step_info", None) if self.t > 0 else None

@@ -1,10 +1,12 @@
 """``refertrack-bench eval``: the results table from one command, every method through the same episode loop.
 
 Methods are checkpoints (a saved refertrack policy directory, optionally ``label=path``) and baselines by name
-(``zero``, ``servo``, ``ibvs``, ``oracle``: ``lerobot_refertrack.baselines``). Each runs the packaged val suite of
-each split through ``sim.evaluate.run_callable`` (one vector env, the sim's own end-of-episode metrics), with hooks
-that record, per step, who the method referred to (its catalog row matched against the ground-truth boxes of the
-frame). One output folder receives:
+(``zero``, ``servo``, ``ibvs``, ``oracle``: ``lerobot_refertrack.baselines``). A checkpoint spelled ``path@gtbox``
+(``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes": the env exposes the target's catalog
+box and the policy feeds it back as TVBI instead of the row it referred to (``RefertrackConfig.tvbi_boxes``).
+Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
+own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
+against the ground-truth boxes of the frame). One output folder receives:
 
 - ``table.md``: SR / TR / CR per split and method, with the episode count and the standard error of SR, and the
   failure breakdown per method (``failure_kind``: collision, never acquired, identity switch, lost);
@@ -16,6 +18,7 @@ frame). One output folder receives:
 
     refertrack-bench eval --methods zero,servo,ibvs,oracle,tiny=outputs/train/tiny/checkpoints/last/pretrained_model \\
         --splits STT,DT,AT --n-episodes 100 --image-size 128 --detector sim --out outputs/bench_eval
+    refertrack-bench eval --methods tiny=P,tiny_gtbox=P@gtbox --splits DT --out outputs/bench_gtbox   # the ablation
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from lerobot_refertrack.sim.episodes import SPLITS
 from lerobot_refertrack.sim.evaluate import run_callable
 from lerobot_refertrack.sim.metrics import BenchResult, aggregate
 
+GTBOX_SUFFIX = "@gtbox"  # path@gtbox: the checkpoint with tvbi_boxes="ground_truth"
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost")
 
@@ -93,6 +97,27 @@ def parse_method(spec: str) -> tuple[str, str]:
         )
     name = label or (path.parent.parent.name if path.name == "pretrained_model" else path.name)
     return name, str(path)
+
+
+def split_gtbox(spec: str) -> tuple[str, str]:
+    """``"tiny=path@gtbox"`` -> (``"tiny=path"``, ``"ground_truth"``); any other spec -> (spec, ``"referred"``)."""
+    spec = spec.strip()
+    if spec.endswith(GTBOX_SUFFIX):
+        return spec[: -len(GTBOX_SUFFIX)], "ground_truth"
+    return spec, "referred"
+
+
+def parse_method_spec(spec: str) -> tuple[str, str, str]:
+    """(label, baseline name or checkpoint path, tvbi_boxes). An unlabelled ``path@gtbox`` is named after the folder
+    with ``_gtbox`` appended, so it sits beside the plain checkpoint in one table."""
+    base, tvbi_boxes = split_gtbox(spec)
+    name, target = parse_method(base)
+    if tvbi_boxes == "ground_truth":
+        if target in BASELINES:
+            raise ValueError(f"method {spec!r}: {GTBOX_SUFFIX} is for checkpoints (TVBI), not the baseline {target!r}")
+        if "=" not in base:
+            name += "_gtbox"
+    return name, target, tvbi_boxes
 
 
 def failure_kind(final: dict, ever_followed: bool, max_distractor_run: int, switch_steps: int) -> str | None:
@@ -244,11 +269,11 @@ class BaselineMethod:
 class PolicyMethod:
     """A saved refertrack policy, batched over the sub-envs (``rollout.PolicyRunner``)."""
 
-    def __init__(self, name: str, path: str, device: str) -> None:
+    def __init__(self, name: str, path: str, device: str, tvbi_boxes: str = "referred") -> None:
         from lerobot_refertrack.rollout import PolicyRunner
 
-        self.name, self.path = name, path
-        self.runner = PolicyRunner(path, device)
+        self.name, self.path, self.tvbi_boxes = name, path, tvbi_boxes
+        self.runner = PolicyRunner(path, device, tvbi_boxes)
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
         self.runner.reset()
@@ -259,8 +284,8 @@ class PolicyMethod:
 
 
 def make_method(spec: str, device: str):
-    name, target = parse_method(spec)
-    return BaselineMethod(name, target) if target in BASELINES else PolicyMethod(name, target, device)
+    name, target, tvbi_boxes = parse_method_spec(spec)
+    return BaselineMethod(name, target) if target in BASELINES else PolicyMethod(name, target, device, tvbi_boxes)
 
 
 def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
@@ -276,6 +301,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
         phrasing="heldout" if config.instructions == "heldout" else "train",
         episode_length=config.episode_length,
         render_mode=None,
+        expose_target_box=isinstance(method, PolicyMethod) and method.tvbi_boxes == "ground_truth",
     )
     vec = env_cfg.create_envs(config.batch_size)[env_cfg.type][0]
     bar = tqdm(total=config.n_episodes, desc=f"{method.name} {split}", unit="ep")
@@ -409,7 +435,11 @@ def run(config: EvalConfig) -> list[dict]:
 def parse_args(argv: list[str] | None) -> EvalConfig:
     d = EvalConfig()
     p = argparse.ArgumentParser(prog="refertrack-bench eval", description=__doc__.split("\n")[0])
-    p.add_argument("--methods", default=",".join(d.methods), help="comma-separated baselines and [label=]checkpoints")
+    p.add_argument(
+        "--methods",
+        default=",".join(d.methods),
+        help="comma-separated baselines and [label=]checkpoints; checkpoint@gtbox = TVBI from ground-truth boxes",
+    )
     p.add_argument("--splits", default=",".join(d.splits), help="comma-separated subset of STT,DT,AT")
     p.add_argument("--n-episodes", type=int, default=d.n_episodes)
     p.add_argument("--start-seed", type=int, default=d.start_seed)
@@ -446,7 +476,7 @@ def parse_args(argv: list[str] | None) -> EvalConfig:
     for spec in a.methods.split(","):  # a method that is neither a baseline nor a checkpoint: one line, exit 2
         if spec.strip():
             try:
-                parse_method(spec)
+                parse_method_spec(spec)
             except ValueError as err:
                 p.error(str(err))
     return config

@@ -357,11 +357,7 @@ class RefertrackConfig(PreTrainedConfig):
             ("tiny_dino_family", DINO_FAMILIES),
         ):
             self._choice(name, allowed)
-        self._choice("tvbi_boxes", TVBI_BOXES)
-        if self.tvbi_boxes == "ground_truth" and not self.use_tvbi:
-            raise ValueError(
-                "tvbi_boxes='ground_truth' needs use_tvbi=True: without TVBI the history boxes are never read"
-            )
+        self.set_tvbi_boxes(self.tvbi_boxes)
         self._check_waypoint_steps()
         check_detector_spec(self.detector, "detector")
         for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):
@@ -389,6 +385,17 @@ class RefertrackConfig(PreTrainedConfig):
             )
         if self.vision_backbone == "cnn" and self.freeze_vision_encoders:
             raise ValueError("vision_backbone='cnn' has no pretrained weights: set freeze_vision_encoders=false")
+
+    def set_tvbi_boxes(self, value: str) -> None:
+        """Sets ``tvbi_boxes``, validated: also the override of a loaded checkpoint (``refertrack-eval --tvbi-boxes``,
+        ``refertrack-bench eval`` ``path@gtbox``), which needs no retraining since only ``select_action`` reads it."""
+        if value not in TVBI_BOXES:
+            raise ValueError(f"tvbi_boxes must be one of {list(TVBI_BOXES)}, got {value!r}")
+        if value == "ground_truth" and not self.use_tvbi:
+            raise ValueError(
+                "tvbi_boxes='ground_truth' needs use_tvbi=True: without TVBI the history boxes are never read"
+            )
+        self.tvbi_boxes = value
 
     def _check_waypoint_steps(self) -> None:
         if self.waypoint_steps is None:  # tiny: waypoint j is the pose after j + 1 commands

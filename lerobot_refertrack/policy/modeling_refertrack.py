@@ -698,7 +698,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         waypoints = self.planner(h_act)  # (B, M, 3)
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
         if cfg.tvbi_boxes == "ground_truth":  # the ablation: the FIFO gets the target's true box, not the referred one
-            fifo_box = target_box_of(batch, b, schema.TARGET_BOX_KEY, "tvbi_boxes='ground_truth'").to(dev)  # (B, 4)
+            why, hint = "tvbi_boxes='ground_truth'", ": evt_track gives it with --env.expose_target_box=true"
+            fifo_box = target_box_of(batch, b, schema.TARGET_BOX_KEY, why, hint).to(dev)  # (B, 4)
         else:
             fifo_box = box  # (B, 4) the referred row, zeros for <NO_EXIST>
         self.memory.push(coarse_now, fifo_box, images)

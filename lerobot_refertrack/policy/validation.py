@@ -50,11 +50,12 @@ def check_finite(x: torch.Tensor, key: str) -> None:
         raise ValueError(f"{key} contains NaN or inf values (shape {tuple(x.shape)})")
 
 
-def target_box_of(batch: dict, b: int, key: str, why: str) -> torch.Tensor:
+def target_box_of(batch: dict, b: int, key: str, why: str, hint: str = "") -> torch.Tensor:
     """The batch's ground-truth target box under ``key`` as (B, 4), checked: present, (B, 4) (or (4,) for one row),
-    finite, normalized (zeros = not seen). ``why`` names what needs it, for the error."""
+    finite, normalized (zeros = not seen). ``why`` names what needs it and ``hint`` where it comes from, for the
+    error."""
     if key not in batch:
-        raise ValueError(f"{why} needs {key!r} in the batch (the target's catalog box), got keys {sorted(batch)}")
+        raise ValueError(f"{why} needs {key!r} in the batch (the target's catalog box{hint}), got keys {sorted(batch)}")
     box = torch.as_tensor(batch[key]).float()
     if box.shape == (4,) and b == 1:
         box = box.unsqueeze(0)

@@ -7,6 +7,12 @@ rollout as ``lerobot-eval``, batched over a vector env); each sub-env records it
     refertrack-eval --policy-path outputs/train/refertrack_tiny/checkpoints/last/pretrained_model \\
         --splits STT,DT,AT --image-size 128 --n-episodes 100 --batch-size 2 --device cpu
     refertrack-eval --baseline servo --splits STT,DT,AT --image-size 128   # lerobot_refertrack/baselines, by name
+    refertrack-eval --policy-path P --splits DT --image-size 128 --tvbi-boxes ground_truth  # the paper's ablation
+
+``--tvbi-boxes ground_truth`` evaluates a trained checkpoint, without retraining, in the paper's ablation "TVBI from
+ground-truth boxes": the env exposes the target's catalog box (``--env.expose_target_box``) and the policy pushes it
+into its FIFO of TVBI boxes instead of the row it referred to (``RefertrackConfig.tvbi_boxes``); it still refers and
+acts as usual.
 
 The catalog comes from the noisy detector with ByteTrack ids (``--detector sim``, the one expert data is collected
 with) unless ``--detector gt`` is given; tables from the ground-truth detector say so in their row label.
@@ -142,8 +148,11 @@ def eval_lerobot_policy(
     max_videos: int = 0,
     episode_length: int = 300,
     pixel_detector: str = "none",
+    tvbi_boxes: str = "referred",
 ) -> dict[str, tuple[BenchResult, list[dict]]]:
-    """Evaluates a pretrained LeRobot policy on each split's val suite through ``lerobot_eval.eval_policy``."""
+    """Evaluates a pretrained LeRobot policy on each split's val suite through ``lerobot_eval.eval_policy``.
+
+    ``tvbi_boxes="ground_truth"`` overrides the checkpoint's switch and turns the env's ``expose_target_box`` on."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.envs.factory import make_env_pre_post_processors
@@ -155,10 +164,25 @@ def eval_lerobot_policy(
     policy_cfg = PreTrainedConfig.from_pretrained(policy_path)
     policy_cfg.pretrained_path = policy_path
     policy_cfg.device = device
+    if tvbi_boxes != "referred":  # the override of the checkpoint's switch (validated there)
+        if not hasattr(policy_cfg, "set_tvbi_boxes"):
+            raise ValueError(f"tvbi_boxes={tvbi_boxes!r} needs a refertrack checkpoint, got a {policy_cfg.type!r} one")
+        policy_cfg.set_tvbi_boxes(tvbi_boxes)
+    gt_boxes = tvbi_boxes == "ground_truth"
+    if gt_boxes and pixel_detector != "none":
+        raise ValueError(
+            f"tvbi_boxes='ground_truth' reads the target's row of the env's catalog; it cannot be combined with the "
+            f"pixel detector {pixel_detector!r}, whose catalog is another"
+        )
     out = {}
     for split in splits:
         env_cfg = EvtTrackEnvConfig(
-            task=split, image_size=image_size, detector=detector, phrasing=phrasing, episode_length=episode_length
+            task=split,
+            image_size=image_size,
+            detector=detector,
+            phrasing=phrasing,
+            episode_length=episode_length,
+            expose_target_box=gt_boxes,
         )
         vec = env_cfg.create_envs(batch_size)[env_cfg.type][0]
         try:
@@ -220,6 +244,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="'hog', 'yolo_evt' or 'yolo:<weights>[@px]': the policy's preprocessor builds the catalog from pixels "
         "(as on a robot) instead of taking the env's",
     )
+    ap.add_argument(
+        "--tvbi-boxes",
+        default="referred",
+        choices=("referred", "ground_truth"),
+        help="what the policy feeds back as TVBI boxes: the rows it referred to (default) or the target's "
+        "ground-truth catalog box (the paper's ablation; the env then exposes it)",
+    )
     ap.add_argument("--phrasing", default="train", choices=("train", "heldout"), help="instruction phrasing set")
     ap.add_argument("--episode-length", type=int, default=300, help="step cap (EVT-Bench: 300; lower for smoke runs)")
     ap.add_argument("--method", default=None, help="row label of the table (default: the baseline or 'policy')")
@@ -242,8 +273,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         from lerobot_refertrack.perception.detector import check_detector_spec
 
         checked(ap, lambda: check_detector_spec(args.pixel_detector, "--pixel-detector"))
+    if args.tvbi_boxes != "referred":
+        if args.baseline:
+            ap.error(f"--tvbi-boxes {args.tvbi_boxes} is a policy switch; --baseline {args.baseline} has no TVBI")
+        if args.pixel_detector != "none":
+            ap.error(
+                f"--tvbi-boxes {args.tvbi_boxes} reads the target's row of the env's catalog; it cannot be combined "
+                f"with --pixel-detector {args.pixel_detector}"
+            )
     if args.method is None:
         args.method = args.baseline or "policy"
+        if args.tvbi_boxes == "ground_truth":
+            args.method += " (TVBI from gt boxes)"
     if args.detector == "gt":
         args.method += " (gt detector)"
     return args
@@ -272,6 +313,7 @@ def main(argv: list[str] | None = None) -> None:
             max_videos=args.max_videos,
             episode_length=args.episode_length,
             pixel_detector=args.pixel_detector,
+            tvbi_boxes=args.tvbi_boxes,
         )
     print(format_table({s: r for s, (r, _) in res.items()}, method=args.method))
     if args.output:

@@ -90,6 +90,7 @@ class OracleConfig:
     # of the end point's centre only), so that a passing distractor does not send it off
     end_keep_px: float = 1.5  # x the facing bound: the target this visible in the last frame, within the band, holds
     end_release_px: float = 1.05  # x the facing bound: a robot holding that way holds on while the target shows this
+    end_keep_max: float = 2.6  # m: ... and up to this far (the pixels still show it: leaving turns the camera away)
     end_shown_m: float = 0.3  # m: the target this near its end point has arrived (then it must be shown)
     view_margin: float = 0.1  # m: walls count this much thicker for sight (the rendered door frames hide more than
     # the grid's cells)
@@ -439,7 +440,8 @@ class OracleExpert:
         follow = c.end_follow if end_phase else c.follow_distance
         spot = None
         need_px = c.end_release_px if self._end_hold else c.end_keep_px
-        if end_phase and self.target_shown(state) >= need_px and c.end_min - slack <= dist <= c.end_max + slack:
+        far = c.end_keep_max if self._end_hold else c.end_max
+        if end_phase and self.target_shown(state) >= need_px and c.end_min - slack <= dist <= far:
             spot = p  # the camera shows the target within the band near its route end: stay there
         elif end_phase and not pursuit_ok:
             spot = self.end_spot(state)

@@ -163,6 +163,10 @@ def test_holds_where_it_sees_the_target_at_its_route_end():
     for _ in range(3):
         cmd = ex.act(s)
     assert ex.last_info["mode"] == "end_hold" and cmd[0] == 0.0  # not closing to the 1.2 m follow distance
+    farther = _finished(make_state([1.0, 3.0], 0.0, [3.4, 3.0]), visible_px=100)  # 2.4 m, 1.2x the facing bound
+    ex.act(farther)
+    assert ex.last_info["mode"] == "end_hold"  # holding: it holds on while the pixels show the target
+    assert ex.config.end_max < 2.4 < ex.config.end_keep_max  # a robot not yet holding would not hold there
     ex.reset()
     hidden = _finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=10)  # barely in the frame
     ex.act(hidden)

@@ -390,6 +390,18 @@ class OracleExpert:
             pts = found[1]
         return geo.densify(pts, c.path_spacing)
 
+    def _chase_point(self, path: np.ndarray, i0: int, p: np.ndarray):
+        """The point of ``path`` (M, 2) to steer at from ``p`` (2,) nearest path index ``i0``: the lookahead point, or
+        the corner first on a sharp bend; returns (chase (2,), to_chase (2,), its length, its unit vector (2,))."""
+        c = self.config
+        i_look = min(geo.lookahead_index(path, i0, c.lookahead), len(path) - 1)
+        i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
+        chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
+        to_chase = chase - p
+        n_chase = float(np.hypot(*to_chase))
+        u_chase = to_chase / n_chase if n_chase > 1e-6 else np.zeros(2)
+        return chase, to_chase, n_chase, u_chase
+
     def _follow_path(self, state, path: np.ndarray, p: np.ndarray):
         """Chasing a fixed goal at the end of ``path`` (M, 2): the world velocity (2,) at the lookahead point (the
         corner first on a sharp bend), PD on the path length left; returns (v_world, chase, remaining, to_chase,
@@ -397,12 +409,7 @@ class OracleExpert:
         c = self.config
         i0 = geo.closest_index(path, p)
         remaining = path_length(path[i0:]) + float(np.hypot(*(path[i0] - p)))
-        i_look = min(geo.lookahead_index(path, i0, c.lookahead), len(path) - 1)
-        i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
-        chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
-        to_chase = chase - p
-        n_chase = float(np.hypot(*to_chase))
-        u_chase = to_chase / n_chase if n_chase > 1e-6 else np.zeros(2)
+        chase, to_chase, n_chase, u_chase = self._chase_point(path, i0, p)
         speed = float(
             geo.pd_command(np.array([remaining]), self._maybe(self._prev_lin_err), c.kp_lin, c.kd_lin, state.dt)[0]
         )
@@ -475,12 +482,7 @@ class OracleExpert:
             goal = path[i_goal]
             i0 = geo.closest_index(path[: i_goal + 1], p)
             remaining = path_length(path[i0 : i_goal + 1]) + float(np.hypot(*(path[i0] - p)))
-            i_look = min(geo.lookahead_index(path, i0, c.lookahead), len(path) - 1)
-            i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
-            chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
-            to_chase = chase - p
-            n_chase = float(np.hypot(*to_chase))
-            u_chase = to_chase / n_chase if n_chase > 1e-6 else np.zeros(2)
+            chase, to_chase, n_chase, u_chase = self._chase_point(path, i0, p)
             if remaining <= c.goal_tolerance:
                 mode = "hold"
                 v_world = np.zeros(2)

@@ -46,7 +46,6 @@ class GpuBenchConfig:
 
 def bench_config(gc: GpuBenchConfig):
     """The policy config: the preset at random weights; tiny uses the tiny frozen ViT pair (paper-class structure)."""
-
     from lerobot_refertrack.policy import RefertrackConfig
 
     extra = {}

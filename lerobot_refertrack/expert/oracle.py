@@ -310,14 +310,17 @@ class OracleExpert:
         # Sight by the grid alone holds the robot only while the target is still on its way: once it stands at its
         # end, the camera must show it (the hold on the pixels, in ``act``).
         arrived = tgt.status == "finished" or float(np.hypot(*(tgt.position - end))) <= c.end_shown_m
-        if arrived and self.target_shown(state) < 1.0:
-            pass
-        elif self._end_hold:  # already holding: kept with some slack
-            if self._good_end_spot(state, p, end, route, c.end_min - slack, c.end_max + slack, 0.0):
+        if not (arrived and self.target_shown(state) < 1.0):
+            # Where it stands is a good spot: within the band (with slack, and sight of the end point's centre only,
+            # when already holding there).
+            halfwidth = 0.0 if self._end_hold else None
+            if self._good_end_spot(state, p, end, route, c.end_min - slack, c.end_max + slack, halfwidth):
                 return p
-        elif self._good_end_spot(state, p, end, route, c.end_min, c.end_max):
-            return p
         blocked, grid = self._static(state), state.grid
+
+        def cost(xy: np.ndarray) -> float:  # m to the spot, plus a penalty when the robot cannot see it
+            return float(np.hypot(*(xy - p))) + (0.0 if line_of_sight(p, xy, grid) else c.end_hidden_cost)
+
         ang = np.arange(c.end_angles) * (2 * np.pi / c.end_angles)  # (A,)
         ring = np.array([[np.cos(a), np.sin(a)] for a in ang])  # (A, 2)
         cands = np.concatenate([end[None] + r * ring for r in c.end_radii])  # (R*A, 2)
@@ -325,18 +328,14 @@ class OracleExpert:
         inside = grid.in_bounds(rc)
         free = np.zeros(len(cands), bool)
         free[inside] = ~blocked[rc[inside, 0], rc[inside, 1]]
-        best, best_cost, kept_cost = None, np.inf, np.inf
+        best, best_cost = None, np.inf
         for xy in cands[free]:
             if not self._good_end_spot(state, xy, end, route, 0.0, np.inf):
                 continue
-            cost = float(np.hypot(*(xy - p))) + (0.0 if line_of_sight(p, xy, grid) else c.end_hidden_cost)
-            if cost < best_cost:
-                best, best_cost = xy, cost
+            if (xy_cost := cost(xy)) < best_cost:
+                best, best_cost = xy, xy_cost
         if self._spot is not None and self._good_end_spot(state, self._spot, end, route, 0.0, np.inf):
-            kept_cost = float(np.hypot(*(self._spot - p))) + (
-                0.0 if line_of_sight(p, self._spot, grid) else c.end_hidden_cost
-            )
-            if kept_cost <= best_cost + c.end_switch:
+            if cost(self._spot) <= best_cost + c.end_switch:
                 return self._spot
         self._spot = best
         return best

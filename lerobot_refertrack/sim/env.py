@@ -392,22 +392,22 @@ class EvtTrackEnv(gym.Env):
         self.target_px = w.visible_px_of(self.humans[0].id)
         boxes, ids = self.detector(det.boxes_px, det.ids, det.visible_px, self._det_rng)
         boxes, ids, wh = np.asarray(boxes), np.asarray(ids), (self.image_size, self.image_size)
+        extra = {}
         if self.expose_target_box:  # the same catalog (unshuffled), plus the target's row in it
             sources = ids if self.detector is gt_detector else np.asarray(self.detector.last_sources)
             cat, slot = labeled_catalog(boxes, ids, sources, self.humans[0].id, wh, self.num_slots)
+            found = slot < self.num_slots
+            extra["target.box"] = cat.boxes[slot].copy() if found else np.zeros(4, dtype=np.float32)  # (4,)
         else:
             cat = build_catalog(boxes, wh, self.num_slots, ids)
-        obs = {
+        return {
             "pixels": {"front": rgb.copy()},
             "agent_pos": self.robot_vel.astype(np.float32),
             "catalog.boxes": cat.boxes,
             "catalog.valid": cat.valid,
             "catalog.track_id": cat.track_id,
+            **extra,
         }
-        if self.expose_target_box:
-            found = slot < self.num_slots
-            obs["target.box"] = cat.boxes[slot].copy() if found else np.zeros(4, dtype=np.float32)  # (4,)
-        return obs
 
     def _info(self, final: dict | None) -> dict:
         si = getattr(self, "_step_info", None) if self.t > 0 else None

@@ -57,7 +57,7 @@ def drive(
                 cli.reset(env.unwrapped.task_description)
                 done, latency = False, []
                 while not done:
-                    reply = cli.step(obs["pixels"]["front"], encoding=encoding)
+                    reply = cli.step(obs["pixels"]["front"], encoding=encoding, velocity=obs["agent_pos"])
                     latency.append(reply["timing_ms"]["work"])
                     if controller == "policy":
                         cmd = np.array([reply["command"][k] for k in ("x.vel", "y.vel", "omega.vel")])

@@ -3,7 +3,8 @@
 On the robot the same three lines run in the loop of ``LeKiwiClient`` (``lerobot.robots.lekiwi``), whose ``front``
 camera frame arrives in ``get_observation()`` and whose ``send_action`` takes the dict printed here:
 
-    reply = client.step(obs["front"])                                  # refertrack-serve, on the GPU machine
+    vel = from_lekiwi_state(obs)                                       # the base's measured velocity
+    reply = client.step(obs["front"], velocity=[vel[k] for k in ACTION_NAMES])   # refertrack-serve, on the GPU
     cmd = pure_pursuit(np.array(reply["waypoints"]), PursuitConfig(holonomic=True, max_vx=0.3, max_vy=0.3))
     robot.send_action(to_lekiwi_action(dict(zip(ACTION_NAMES, cmd)), arm_hold=last_arm_positions))
 
@@ -21,7 +22,7 @@ import cv2
 import numpy as np
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.robot.lekiwi import LEKIWI_ARM_KEYS, LeKiwiMapping, to_lekiwi_action
+from lerobot_refertrack.robot.lekiwi import LEKIWI_ARM_KEYS, LeKiwiMapping, from_lekiwi_state, to_lekiwi_action
 from lerobot_refertrack.serve.client import RefertrackClient
 from lerobot_refertrack.serve.pure_pursuit import PursuitConfig, pure_pursuit
 from lerobot_refertrack.serve.runtime import Runtime
@@ -55,11 +56,12 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         frame = sim_frame()
     arm_hold = dict.fromkeys(LEKIWI_ARM_KEYS, 0.0)  # on LeKiwi: the arm's .pos values of the last observation
+    base = from_lekiwi_state({"x.vel": 0.0, "y.vel": 0.0, "theta.vel": 0.0})  # on LeKiwi: get_observation()'s
     pursuit = PursuitConfig(holonomic=True, max_vx=0.3, max_vy=0.3, max_wz=np.radians(90))  # LeKiwi's "fast"
     with ServerThread(Server(Runtime(a.policy_path, a.detector), ServeConfig(port=0))) as st:
         with RefertrackClient(st.url) as cli:
             cli.reset(a.instruction)
-            reply = cli.step(frame)
+            reply = cli.step(frame, velocity=[base[k] for k in schema.ACTION_NAMES])
     cmd = pure_pursuit(np.array(reply["waypoints"]), pursuit)
     action = to_lekiwi_action(dict(zip(schema.ACTION_NAMES, cmd.tolist())), arm_hold, LeKiwiMapping())
     print(f"referred slot {reply['slot']} (track {reply['track_id']}) of {reply['num_detections']} detections")

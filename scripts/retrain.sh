@@ -20,12 +20,13 @@ WORKERS=${WORKERS:-2}
 NAV_EPISODES=${NAV_EPISODES:-100}     # expert episodes attempted (successful ones are kept)
 NOISE=${NOISE:-0.1,0.05,0.15}         # std of the noise on the executed expert vx,vy,wz (labels stay the expert's)
 QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
-QA_PER_NAV=${QA_PER_NAV:-1.0}         # Refer-QA frames per navigation frame in the mix
+QA_PER_NAV=${QA_PER_NAV:-2.0}         # Refer-QA frames per navigation frame in the mix
 STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model
 DAGGER_ROUNDS=${DAGGER_ROUNDS:-2}
 DAGGER_EPISODES=${DAGGER_EPISODES:-50}
-DAGGER_BETA=${DAGGER_BETA:-0.0}       # P(a DAgger step executes the oracle instead of the checkpoint)
-ROUND_STEPS=${ROUND_STEPS:-$STEPS}    # lerobot-train steps of each DAgger round (each round trains from nothing)
+DAGGER_BETAS=${DAGGER_BETAS:-0.5,0.25,0}  # per round: P(a DAgger step executes the oracle, not the checkpoint)
+ROUND_STEPS=${ROUND_STEPS:-$STEPS}    # lerobot-train steps of each DAgger round
+ROUND_INIT=${ROUND_INIT:-last}        # a round starts from: "last" (the previous round's weights) or "scratch"
 MAX_EPISODE_STEPS=${MAX_EPISODE_STEPS:-}   # cap of collection and DAgger episodes (empty: the env's 300)
 EVAL_EPISODES=${EVAL_EPISODES:-100}
 EPISODE_LENGTH=${EPISODE_LENGTH:-300}
@@ -38,8 +39,14 @@ INSTRUCTION_SETS=${INSTRUCTION_SETS-train heldout human}  # one table per set (e
 run() { echo "+ $*" >&2; "$@"; }
 cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_STEPS")
 ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
-train() {  # train <round> <mix root> <steps>
-  run "$BIN/lerobot-train" --config_path=configs/train_tiny.json --dataset.root="$2" --steps="$3" \
+beta() { IFS=, read -ra b <<< "$DAGGER_BETAS"; echo "${b[$(($1 - 1))]:-${b[-1]}}"; }  # beta <round>
+train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
+  local init=(--config_path=configs/train_tiny.json)
+  if [ -n "${4:-}" ]; then  # fine-tune: the checkpoint's config and weights, this run's data and schedule
+    init=(--policy.path="$4" --dataset.repo_id=local/evt_track_mix --dataset.video_backend=pyav --num_workers=2
+          --log_freq=50 --seed=1000 --wandb.enable=false --policy.push_to_hub=false)
+  fi
+  run "$BIN/lerobot-train" "${init[@]}" --dataset.root="$2" --steps="$3" \
       --batch_size="$BATCH_SIZE" --save_freq="${SAVE_FREQ:-$3}" --output_dir="$R/train$1"
 }
 
@@ -54,10 +61,11 @@ nav="$R/nav"
 for r in $(seq 1 "$DAGGER_ROUNDS"); do
   run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
       --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \
-      --num_slots "$NUM_SLOTS" --expert_mix "$DAGGER_BETA" --aggregate "$nav" "${cap[@]}"
+      --num_slots "$NUM_SLOTS" --expert_mix "$(beta "$r")" --workers "$WORKERS" --aggregate "$nav" "${cap[@]}"
   nav="$R/dagger${r}_agg"
   run "$BIN/refertrack-mix" --nav "$nav" --qa "$R/qa" --output "$R/mix$r" --qa_per_nav "$QA_PER_NAV"
-  train "$r" "$R/mix$r" "$ROUND_STEPS"
+  init=""; [ "$ROUND_INIT" = last ] && init="$(ckpt $((r - 1)))"
+  train "$r" "$R/mix$r" "$ROUND_STEPS" "$init"
 done
 
 methods="$BASELINES"

@@ -127,7 +127,16 @@ async def run_client(
                     t0 = time.perf_counter()
                     fid += 1
                     sent_at[fid] = t0
-                    await ws.send(json.dumps({"type": "frame", "id": fid, "image": frame_b64[fid % len(frame_b64)]}))
+                    await ws.send(
+                        json.dumps(
+                            {
+                                "type": "frame",
+                                "id": fid,
+                                "image": frame_b64[fid % len(frame_b64)],
+                                "velocity": [0.0] * 3,
+                            }
+                        )
+                    )
                     st.sent += 1
                     if role == "garbage":
                         await ws.send(garbage_messages(rng))

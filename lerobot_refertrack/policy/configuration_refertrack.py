@@ -66,6 +66,8 @@ PAPER_DEFAULTS: dict[str, object] = {
     "catalog_appearance": "none",
     "refer_readout": "token",
     "aux_attribute_loss_weight": 0.0,
+    "state_input": False,
+    "answer_box": False,
     "lr_llm": 2e-5,
     "lr_new": 1e-4,
     "lr_head": 2e-4,
@@ -104,6 +106,8 @@ TINY_OVERRIDES: dict[str, object] = {
     "catalog_appearance": "roi",
     "refer_readout": "pointer",
     "aux_attribute_loss_weight": 1.0,
+    "state_input": True,
+    "answer_box": True,
     "lr_llm": 1e-3,
     "lr_new": 1e-3,
     "lr_head": 1e-3,
@@ -269,6 +273,13 @@ class RefertrackConfig(PreTrainedConfig):
     pointer_dim: int = 128  # query/key width of the pointer readout
     aux_attribute_loss_weight: float | None = (
         None  # weight of the target-RoI attribute CE (needs catalog_appearance=roi) [paper: 0.0]
+    )
+
+    state_input: bool | None = (
+        None  # add P_state(observation.state, the measured body velocity) to the act token [paper: False]
+    )
+    answer_box: bool | None = (
+        None  # the Refer-CoT answer token also carries the referred row's box (+RoI) embedding [paper: False]
     )
 
     # --- loss ---

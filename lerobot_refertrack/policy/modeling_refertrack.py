@@ -210,6 +210,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.pointer_k = nn.Linear(d, config.pointer_dim)
         if config.aux_attribute_loss_weight > 0:
             self.attr_head = nn.Linear(d, sum(schema.ATTRIBUTE_CARDINALITY))
+        if config.state_input:  # ours: the measured body velocity, added to the act token
+            self.p_state = indicator_mlp(3, d, config.indicator_mlp_norm)
         self.planner = PlannerHead(d, config.num_waypoints, tuple(config.waypoint_scale))
         self.layout = SequenceLayout(
             instr_len=config.max_instruction_tokens,
@@ -385,12 +387,56 @@ class RefertrackPolicy(PreTrainedPolicy):
         )
         return embeds, mask, roi
 
-    def _answer(self, slot: torch.Tensor) -> torch.Tensor:
-        """(B,) chosen slot -> (B, 3, D) embeddings of [slot token | <NO_EXIST>, </reasoning_refer>, act]."""
+    def _answer(
+        self,
+        slot: torch.Tensor,  # (B,)
+        cat_boxes: torch.Tensor,  # (B, K, 4)
+        cat_valid: torch.Tensor,  # (B, K)
+        roi: torch.Tensor | None,  # (B, K, D) the slots' RoI tokens, or None
+        state: torch.Tensor | None,  # (B, D) P_state(measured velocity), or None
+    ) -> torch.Tensor:
+        """(B,) chosen slot -> (B, 3, D) embeddings of [slot token | <NO_EXIST>, </reasoning_refer>, act].
+
+        ``answer_box``: the slot token also carries the chosen row's P_bbox(box) (+ its RoI token), zeros' box for
+        <NO_EXIST>; ``state``: added to the act token (``state_input``)."""
         b = slot.shape[0]
         ids = torch.stack([self.slot_vocab_ids[slot], torch.full_like(slot, self.token_ids[REFER_CLOSE])], dim=1)
+        words = self._embed_tokens(ids).view(b, 2, -1)  # (B, 2, D)
+        if self.config.answer_box:
+            rows = torch.arange(b, device=slot.device)
+            boxes = torch.cat([cat_boxes * cat_valid.unsqueeze(-1), cat_boxes.new_zeros(b, 1, 4)], dim=1)  # (B, K+1, 4)
+            carry = self.p_bbox(boxes[rows, slot])  # (B, D)
+            if roi is not None:
+                carry = carry + torch.cat([roi, roi.new_zeros(b, 1, roi.shape[-1])], dim=1)[rows, slot]
+            words = torch.cat([(words[:, 0] + carry).unsqueeze(1), words[:, 1:]], dim=1)
         act = self._act().view(1, 1, -1).expand(b, 1, -1)  # (B, 1, D)
-        return torch.cat([self._embed_tokens(ids).view(b, 2, -1), act], dim=1)
+        if state is not None:
+            act = act + state.unsqueeze(1)
+        return torch.cat([words, act], dim=1)
+
+    def _state(self, batch: dict[str, torch.Tensor], b: int, device: torch.device) -> torch.Tensor | None:
+        """(B, D) P_state of the current frame's measured velocity (``state_input``), else None."""
+        if not self.config.state_input:
+            return None
+        if schema.STATE_KEY not in batch:
+            raise ValueError(
+                f"state_input=True needs {schema.STATE_KEY!r} (the measured body velocity [vx, vy, wz]) in the batch, "
+                f"got keys {sorted(batch)}"
+            )
+        x = batch[schema.STATE_KEY].float().to(device)
+        x = x[:, -1] if x.dim() == 3 else x  # a training window (B, T, 3) -> its current frame
+        x = x.reshape(b, -1)
+        if x.shape[1] != 3:
+            raise ValueError(f"{schema.STATE_KEY} must hold 3 values [vx, vy, wz] per sample, got {x.shape[1]}")
+        check_finite(x, schema.STATE_KEY)
+        return self.p_state(x)
+
+    @staticmethod
+    def _add_to_last(embeds: torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
+        """(B, L, D) with (B, D) ``extra`` added to the last token (the act token without Refer-CoT)."""
+        if extra is None:
+            return embeds
+        return torch.cat([embeds[:, :-1], (embeds[:, -1] + extra).unsqueeze(1)], dim=1)
 
     def _llm(self, embeds, mask, positions, past=None, use_cache=False):
         """Runs the decoder on embeddings. Returns hidden (B, L_new, D) float32 and the cache."""
@@ -573,8 +619,9 @@ class RefertrackPolicy(PreTrainedPolicy):
             cur_fine=cur_fine,
         )
         result = {"is_qa": is_qa, "roi": roi}
+        state = self._state(batch, b, dev)
         if not cfg.use_refer_cot:
-            hidden, _ = self._llm(embeds, mask, self._positions(mask))
+            hidden, _ = self._llm(self._add_to_last(embeds, state), mask, self._positions(mask))
             result["waypoints"] = self.planner(hidden[:, -1])
             return result
 
@@ -588,7 +635,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"{schema.TARGET_SLOT_KEY} points at an invalid (padding) catalog row: {slot_label[bad].tolist()}"
             )
-        full = torch.cat([embeds, self._answer(slot_label)], dim=1)  # (B, L+3, D)
+        answer = self._answer(slot_label, cat_all[:, -1], valid_all[:, -1], roi, state)
+        full = torch.cat([embeds, answer], dim=1)  # (B, L+3, D)
         full_mask = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
         hidden, _ = self._llm(full, full_mask, self._positions(full_mask))
         lp = self.layout.length
@@ -662,7 +710,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             hist_coarse = self.vision.coarse_tokens(self.vision.encode(frames)).view(
                 b, self.memory.history, -1, self.d_model
             )
-        embeds, mask, _ = self._prefix(
+        embeds, mask, roi = self._prefix(
             ids,
             ids_mask,
             cat,
@@ -674,11 +722,12 @@ class RefertrackPolicy(PreTrainedPolicy):
         )
         positions = self._positions(mask)
         k = cfg.num_slots
+        state = self._state(batch, b, dev)
         if cfg.use_refer_cot:
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             slot = logits.argmax(-1)  # (B,)
-            answer = self._answer(slot)  # (B, 3, D)
+            answer = self._answer(slot, cat, valid, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
             if cfg.use_kv_cache:  # pass 2: only the 3 new tokens on the cached prefix
                 pos2 = positions[:, -1:] + torch.arange(1, 4, device=dev)
@@ -689,7 +738,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             h_act = h2[:, -1]
             box = torch.cat([cat, cat.new_zeros(b, 1, 4)], dim=1)[torch.arange(b, device=dev), slot]  # (B, 4)
         else:
-            hidden, _ = self._llm(embeds, mask, positions)
+            hidden, _ = self._llm(self._add_to_last(embeds, state), mask, positions)
             h_act = hidden[:, -1]
             logits = None
             slot = torch.full((b,), k, dtype=torch.long, device=dev)

@@ -82,16 +82,24 @@ class RefertrackClient:
             if reply["type"] == "error":
                 raise ServerError(reply["code"], reply["message"])
 
-    def send_frame(self, rgb: np.ndarray, encoding: str = "jpeg", quality: int = 90) -> int:
-        """Sends one frame without waiting; returns its id."""
+    def send_frame(
+        self, rgb: np.ndarray, encoding: str = "jpeg", quality: int = 90, velocity: np.ndarray | None = None
+    ) -> int:
+        """Sends one frame without waiting; returns its id. ``velocity``: the measured (3,) [vx, vy, wz], for a
+        checkpoint that reads it (``state_input``)."""
         self._next_id += 1
         data = base64.b64encode(encode_frame(rgb, encoding, quality)).decode("ascii")
-        self.send({"type": "frame", "id": self._next_id, "image": data})
+        msg = {"type": "frame", "id": self._next_id, "image": data}
+        if velocity is not None:
+            msg["velocity"] = [float(v) for v in np.asarray(velocity).reshape(3)]
+        self.send(msg)
         return self._next_id
 
-    def step(self, rgb: np.ndarray, encoding: str = "jpeg", quality: int = 90) -> dict:
+    def step(
+        self, rgb: np.ndarray, encoding: str = "jpeg", quality: int = 90, velocity: np.ndarray | None = None
+    ) -> dict:
         """Sends one frame and waits for its result (earlier results still in flight are skipped)."""
-        fid = self.send_frame(rgb, encoding, quality)
+        fid = self.send_frame(rgb, encoding, quality, velocity)
         while True:
             reply = self.receive()
             if reply.get("id") != fid:

@@ -58,6 +58,24 @@ def check_image_header(data: bytes, limits: ImageLimits) -> tuple[int, int, str]
     return w, h, fmt
 
 
+def parse_velocity(value, required: bool) -> np.ndarray | None:
+    """A frame's ``"velocity"`` (the robot's measured [vx, vy, wz], SI units) -> (3,) float32, or None when absent
+    and not ``required`` (a checkpoint with ``state_input`` needs it)."""
+    if value is None:
+        if required:
+            raise FrameError(
+                "missing_velocity",
+                'this checkpoint reads the measured velocity (state_input): send "velocity": [vx, vy, wz] with every '
+                "frame",
+            )
+        return None
+    ok = isinstance(value, list) and len(value) == 3
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v) for v in value)
+    if not ok:
+        raise FrameError("bad_velocity", f'"velocity" must be three finite numbers [vx, vy, wz], got {value!r}')
+    return np.asarray(value, dtype=np.float32)
+
+
 def decode_image(data: bytes, limits: ImageLimits) -> np.ndarray:
     """JPEG/PNG bytes -> (H, W, 3) uint8 RGB. The size is checked from the header before anything is decoded."""
     w, h, fmt = check_image_header(data, limits)
@@ -138,14 +156,17 @@ class Runtime:
         session.handled = 0
 
     @torch.no_grad()
-    def step(self, session: Session, rgb: np.ndarray) -> dict:
-        """One frame of one session -> the reply's payload (waypoints, command, slot, box, track id, timings)."""
+    def step(self, session: Session, rgb: np.ndarray, velocity: np.ndarray | None = None) -> dict:
+        """One frame of one session -> the reply's payload (waypoints, command, slot, box, track id, timings).
+        ``velocity``: the robot's measured (3,) [vx, vy, wz], for a checkpoint with ``state_input``."""
         t0 = time.perf_counter()
         cat = detect_catalog(self.detector, session.tracker, rgb, self.num_slots)
         t1 = time.perf_counter()
         obs = {schema.IMAGE_KEY: torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0}  # (3, H, W) in [0, 1]
         obs |= {k: torch.from_numpy(v) for k, v in cat.items()}
         obs[schema.TASK_KEY] = session.instruction
+        if velocity is not None:
+            obs[schema.STATE_KEY] = torch.from_numpy(velocity)
         self.policy.memory = session.memory  # this session's history, never another's
         batch = self.pre(obs)
         action = self.post(self.policy.select_action(batch))  # (1, 3)

@@ -22,6 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from http import HTTPStatus
 
+import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
@@ -32,6 +33,7 @@ from lerobot_refertrack.serve.runtime import (
     Session,
     check_image_header,
     decode_image,
+    parse_velocity,
 )
 
 log = logging.getLogger("refertrack.serve")
@@ -158,12 +160,13 @@ class Server:
             return await state.error("bad_image", '"image" is not valid base64', fid)
         try:  # header only: a frame that is no image or too large never takes the pending slot of a good one
             check_image_header(raw, self.limits)
+            velocity = parse_velocity(msg.get("velocity"), bool(self.runtime.config.state_input))
         except FrameError as e:
             return await state.error(e.code, str(e), fid)
         if state.pending is not None:  # superseded before inference got to it
             state.session.dropped += 1
             self.totals["dropped"] += 1
-        state.pending = (fid, raw, time.perf_counter())
+        state.pending = (fid, raw, velocity, time.perf_counter())
         state.wake.set()
 
     async def _worker(self, state: _Conn) -> None:
@@ -176,11 +179,11 @@ class Server:
                 return
             if state.pending is None:
                 continue
-            fid, raw, t_in = state.pending
+            fid, raw, velocity, t_in = state.pending
             state.pending = None
             state.busy = True
             try:
-                reply = await loop.run_in_executor(self.executor, self._run, state.session, raw)
+                reply = await loop.run_in_executor(self.executor, self._run, state.session, raw, velocity)
                 reply["timing_ms"]["queue"] = 1000 * (time.perf_counter() - t_in) - reply["timing_ms"]["work"]
                 self.totals["frames"] += 1
                 await state.send({"type": "result", "id": fid, **reply, **_counters(state.session)})
@@ -197,11 +200,11 @@ class Server:
             if state.pending is not None:
                 state.wake.set()
 
-    def _run(self, session: Session, raw: bytes) -> dict:
+    def _run(self, session: Session, raw: bytes, velocity: np.ndarray | None) -> dict:
         t0 = time.perf_counter()
         rgb = decode_image(raw, self.limits)
         t1 = time.perf_counter()
-        reply = self.runtime.step(session, rgb)
+        reply = self.runtime.step(session, rgb, velocity)
         t2 = time.perf_counter()
         reply["timing_ms"] |= {"decode": 1000 * (t1 - t0), "work": 1000 * (t2 - t0)}
         return reply
@@ -218,7 +221,7 @@ class _Conn:
     def __init__(self, ws: ServerConnection, server: Server) -> None:
         self.ws, self.server = ws, server
         self.session: Session | None = None
-        self.pending: tuple | None = None  # (frame id, image bytes, arrival time): the newest frame only
+        self.pending: tuple | None = None  # (frame id, image bytes, velocity, arrival time): the newest frame only
         self.wake = asyncio.Event()
         self.idle_event = asyncio.Event()
         self.idle_event.set()

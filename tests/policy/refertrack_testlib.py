@@ -32,6 +32,10 @@ def tiny_config(**overrides) -> RefertrackConfig:
         cnn_channels=(8, 16, 16, 16, 16),
         pointer_dim=16,
         wrong_target_rate=0.0,
+        # the batches of most tests carry no measured velocity: state_input and answer_box (on in the tiny preset)
+        # are tested with their own batches in test_state_and_answer_box.py
+        state_input=False,
+        answer_box=False,
     )
     base.update(overrides)
     cfg = RefertrackConfig(**base)
@@ -67,7 +71,8 @@ def episode(seed: int, steps: int, b: int, k: int, n_valid: int = 3) -> dict[str
     boxes = boxes * valid.unsqueeze(-1)
     slots = torch.randint(0, n_valid, (steps, b), generator=gen)
     slots = torch.where(valid.gather(2, slots.unsqueeze(-1)).squeeze(-1) > 0, slots, torch.full_like(slots, k))
-    return {"images": images, "boxes": boxes, "valid": valid, "slots": slots}
+    state = torch.randn(steps, b, 3, generator=gen) * 0.5  # measured body velocity [vx, vy, wz]
+    return {"images": images, "boxes": boxes, "valid": valid, "slots": slots, "state": state}
 
 
 def window_batch(ep: dict, step: int, h: int, slots: torch.Tensor, m: int, task: list[str]) -> dict:
@@ -95,6 +100,7 @@ def window_batch(ep: dict, step: int, h: int, slots: torch.Tensor, m: int, task:
         schema.TARGET_BOX_KEY: target_box,
         f"{schema.TARGET_BOX_KEY}_is_pad": pad.unsqueeze(0).expand(b, h),
         schema.ACTION_KEY: torch.randn(b, m, 3, generator=gen) * 0.3,
+        schema.STATE_KEY: ep["state"][idx].transpose(0, 1),  # (B, H, 3)
         schema.TASK_KEY: task,
     }
 

@@ -48,6 +48,7 @@ def test_the_tiny_preset_defaults_train_and_stream():
     cfg = RefertrackConfig(preset="tiny", device="cpu")
     assert (cfg.image_size, cfg.history_len, cfg.num_slots, cfg.num_waypoints) == (128, 8, 8, 8)
     assert (cfg.catalog_appearance, cfg.refer_readout, cfg.vision_backbone) == ("roi", "pointer", "cnn")
+    assert cfg.state_input and cfg.answer_box
     torch.manual_seed(0)
     policy = RefertrackPolicy(cfg)
     ep = episode(0, cfg.history_len, 1, cfg.num_slots)
@@ -62,6 +63,7 @@ def test_the_tiny_preset_defaults_train_and_stream():
             schema.IMAGE_KEY: ep["images"][0],
             schema.CATALOG_BOXES_KEY: ep["boxes"][0],
             schema.CATALOG_VALID_KEY: ep["valid"][0],
+            schema.STATE_KEY: ep["state"][0],
             schema.TASK_KEY: INSTRUCTIONS[:1],
         }
     )

@@ -15,6 +15,7 @@ def _obs(ep, s):
         schema.IMAGE_KEY: ep["images"][s],
         schema.CATALOG_BOXES_KEY: ep["boxes"][s],
         schema.CATALOG_VALID_KEY: ep["valid"][s],
+        schema.STATE_KEY: ep["state"][s],
         schema.TASK_KEY: INSTRUCTIONS,
     }
 
@@ -36,10 +37,14 @@ def policy():
     return p.eval()
 
 
-@pytest.mark.parametrize("readout", ["token", "pointer"])
-def test_streaming_equals_batched_forward(readout):
+@pytest.mark.parametrize("readout,ours", [("token", False), ("pointer", False), ("pointer", True)])
+def test_streaming_equals_batched_forward(readout, ours):
+    """ours: with the tiny preset's state_input and answer_box on."""
     torch.manual_seed(1)
-    p = RefertrackPolicy(tiny_config(num_slots=K, history_len=H, num_waypoints=M, refer_readout=readout)).eval()
+    cfg = tiny_config(
+        num_slots=K, history_len=H, num_waypoints=M, refer_readout=readout, state_input=ours, answer_box=ours
+    )
+    p = RefertrackPolicy(cfg).eval()
     with torch.no_grad():  # spread the slot-token rows so an untrained model's choices vary across steps
         p.llm.get_output_embeddings().weight[p.slot_vocab_ids] = 3 * torch.randn(K + 1, p.d_model)
     ep = episode(3, STEPS, B, K, n_valid=3)

@@ -20,6 +20,7 @@ from lerobot_refertrack.serve.server import TOKEN_HEADER, ServeConfig, Server, S
 
 TOKEN = "test-secret"
 MAX_BYTES = 300_000
+V = [0.5, 0.0, 0.1]  # the measured velocity every frame carries (the tiny preset's state_input reads it)
 
 
 @pytest.fixture(scope="module")
@@ -52,21 +53,21 @@ def test_a_frame_gets_waypoints_command_slot_box_track_and_timings(server):
     with RefertrackClient(server.url, token=TOKEN) as cli:
         ready = cli.reset("Follow the person in a red top.")
         assert ready["type"] == "ready" and ready["num_slots"] == 4
-        r = cli.step(_frame(0))
+        r = cli.step(_frame(0), velocity=V)
         assert r["type"] == "result" and r["step"] == 1 and r["memory_steps"] == 1
         assert np.array(r["waypoints"]).shape == (8, 3)
         assert set(r["command"]) == {"x.vel", "y.vel", "omega.vel"}
         assert 0 <= r["slot"] <= 4 and r["no_exist"] == (r["slot"] == 4)
         assert (r["box"] is None) == r["no_exist"] and isinstance(r["track_id"], int)
         assert {"decode", "detect", "policy", "queue", "work"} <= set(r["timing_ms"])
-        r2 = cli.step(_frame(1), encoding="png")
+        r2 = cli.step(_frame(1), encoding="png", velocity=V)
         assert r2["step"] == 2
 
 
 def test_only_the_newest_pending_frame_is_kept(server):
     with RefertrackClient(server.url, token=TOKEN) as cli:
         cli.reset("Follow the man")
-        ids = [cli.send_frame(_frame(i)) for i in range(8)]  # a burst while the first is in inference
+        ids = [cli.send_frame(_frame(i), velocity=V) for i in range(8)]  # a burst while the first is in inference
         results = []
         while not results or results[-1]["id"] != ids[-1]:
             msg = cli.receive()
@@ -84,12 +85,12 @@ def test_sessions_never_share_state(server):
         b.reset("Track the man with a cap.")
         out_a = []
         for i, f in enumerate(seq):  # b's frames interleave with a's
-            out_a.append(a.step(f))
-            rb = b.step(_frame(100 + i))
+            out_a.append(a.step(f, velocity=V))
+            rb = b.step(_frame(100 + i), velocity=V)
             assert rb["step"] == i + 1 and rb["session"] != out_a[-1]["session"]
     with RefertrackClient(server.url, token=TOKEN) as c:  # a alone, afterwards, on a fresh session
         c.reset("Follow the woman in a blue jacket.")
-        out_c = [c.step(f) for f in seq]
+        out_c = [c.step(f, velocity=V) for f in seq]
     for ra, rc in zip(out_a, out_c):
         assert ra["waypoints"] == rc["waypoints"] and ra["slot"] == rc["slot"] and ra["step"] == rc["step"]
 
@@ -115,7 +116,12 @@ def test_bad_messages_get_clear_errors_and_the_connection_lives(server):
         other = {"type": "frame", "id": 6, "image": garbage, "instruction": "Track someone else"}
         assert _ask(ws, other)["code"] == "instruction_changed"
         ok = base64.b64encode(encode_frame(_frame(0))).decode()
-        reply = _ask(ws, {"type": "frame", "id": 7, "image": ok})
+        err = _ask(ws, {"type": "frame", "id": 8, "image": ok})
+        assert err["code"] == "missing_velocity" and "velocity" in err["message"]
+        for bad in ([1.0, 2.0], [1.0, "x", 0.0], [0.0, float("nan"), 0.0], "fast"):
+            err = _ask(ws, {"type": "frame", "id": 9, "image": ok, "velocity": bad})
+            assert err["code"] == "bad_velocity" and "three finite numbers" in err["message"]
+        reply = _ask(ws, {"type": "frame", "id": 7, "image": ok, "velocity": V})
         assert reply["type"] == "result" and reply["errors"] >= 4
 
 
@@ -134,7 +140,7 @@ def test_an_oversized_message_closes_only_that_connection(server):
         assert info.value.rcvd.code == 1009  # "message too big"
     with RefertrackClient(server.url, token=TOKEN) as cli:
         cli.reset("Follow the man")
-        assert cli.step(_frame(0))["type"] == "result"
+        assert cli.step(_frame(0), velocity=V)["type"] == "result"
 
 
 def test_a_disconnect_mid_frame_harms_no_one(server):
@@ -142,14 +148,14 @@ def test_a_disconnect_mid_frame_harms_no_one(server):
     for _ in range(3):
         cli = RefertrackClient(server.url, token=TOKEN)
         cli.reset("Follow the man")
-        cli.send_frame(_frame(0))
+        cli.send_frame(_frame(0), velocity=V)
         cli.ws.socket.close()  # gone without a closing handshake, while its frame is in inference
     done = threading.Event()
 
     def other():
         with RefertrackClient(server.url, token=TOKEN) as c:
             c.reset("Follow the woman")
-            assert c.step(_frame(1))["type"] == "result"
+            assert c.step(_frame(1), velocity=V)["type"] == "result"
             done.set()
 
     t = threading.Thread(target=other)

@@ -1,0 +1,74 @@
+"""The tiny preset's state_input (measured velocity into the act token) and answer_box (the referred row's box into
+the answer token): each changes the waypoints through its own input, and a missing state is a clear error."""
+
+import pytest
+import torch
+from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.policy import RefertrackPolicy
+
+B, K, H, M = 2, 4, 4, 4
+
+
+def _policy(**switches) -> RefertrackPolicy:
+    torch.manual_seed(0)
+    return RefertrackPolicy(tiny_config(num_slots=K, history_len=H, num_waypoints=M, **switches)).eval()
+
+
+def _batch(seed: int = 0) -> dict:
+    ep = episode(seed, H, B, K, n_valid=3)
+    ep["slots"][-1] = torch.tensor([0, 1])  # a person referred in the current frame of both rows
+    ep["valid"][-1, :, :2] = 1
+    return window_batch(ep, H - 1, H, ep["slots"], M, INSTRUCTIONS)
+
+
+def _waypoints(policy: RefertrackPolicy, batch: dict) -> torch.Tensor:
+    with torch.no_grad():
+        return policy.predict_window(batch)["waypoints"]
+
+
+def test_state_input_reads_the_current_measured_velocity():
+    policy, batch = _policy(state_input=True), _batch()
+    moved = {**batch, schema.STATE_KEY: batch[schema.STATE_KEY].clone()}
+    moved[schema.STATE_KEY][:, -1] += 1.0  # the current frame's velocity
+    assert not torch.allclose(_waypoints(policy, batch), _waypoints(policy, moved))
+    older = {**batch, schema.STATE_KEY: batch[schema.STATE_KEY].clone()}
+    older[schema.STATE_KEY][:, :-1] += 1.0  # earlier frames of the window are not read
+    torch.testing.assert_close(_waypoints(policy, batch), _waypoints(policy, older))
+    off = _policy(state_input=False)
+    assert not hasattr(off, "p_state")
+    torch.testing.assert_close(_waypoints(off, batch), _waypoints(off, moved))
+
+
+def test_answer_box_carries_the_referred_rows_box():
+    """The answer token = the slot word + P_bbox(that row's box) + its RoI token; <NO_EXIST> carries P_bbox(0)."""
+    policy = _policy(answer_box=True)
+    boxes, valid = torch.rand(B, K, 4), torch.ones(B, K)
+    roi = torch.randn(B, K, policy.d_model)
+    slot = torch.tensor([2, K])
+    with torch.no_grad():
+        ans = policy._answer(slot, boxes, valid, roi, None)  # (B, 3, D)
+        words = policy._embed_tokens(policy.slot_vocab_ids[slot])  # (B, D)
+        torch.testing.assert_close(ans[0, 0], words[0] + policy.p_bbox(boxes[0, 2]) + roi[0, 2])
+        torch.testing.assert_close(ans[1, 0], words[1] + policy.p_bbox(torch.zeros(4)))
+        plain = _policy(answer_box=False)._answer(slot, boxes, valid, roi, None)
+        torch.testing.assert_close(plain[:, 0], _policy(answer_box=False)._embed_tokens(policy.slot_vocab_ids[slot]))
+
+
+def test_a_missing_state_names_the_key():
+    policy, batch = _policy(state_input=True), _batch()
+    batch.pop(schema.STATE_KEY)
+    with pytest.raises(ValueError, match="observation.state"):
+        policy.predict_window(batch)
+    policy.reset()
+    obs = {k: v[:, -1] for k, v in batch.items() if k.startswith("observation.") and not k.endswith("_is_pad")}
+    with pytest.raises(ValueError, match="state_input=True needs 'observation.state'"):
+        policy.select_action({**obs, schema.TASK_KEY: INSTRUCTIONS})
+
+
+def test_a_nan_state_is_rejected():
+    policy, batch = _policy(state_input=True), _batch()
+    batch[schema.STATE_KEY][0, -1, 0] = float("nan")
+    with pytest.raises(ValueError, match="observation.state contains NaN"):
+        policy.predict_window(batch)

@@ -68,6 +68,7 @@ PAPER_DEFAULTS: dict[str, object] = {
     "aux_attribute_loss_weight": 0.0,
     "state_input": False,
     "answer_box": False,
+    "history_dropout": 0.0,
     "lr_llm": 2e-5,
     "lr_new": 1e-4,
     "lr_head": 2e-4,
@@ -108,6 +109,7 @@ TINY_OVERRIDES: dict[str, object] = {
     "aux_attribute_loss_weight": 1.0,
     "state_input": True,
     "answer_box": True,
+    "history_dropout": 0.3,
     "lr_llm": 1e-3,
     "lr_new": 1e-3,
     "lr_head": 1e-3,
@@ -239,6 +241,10 @@ class RefertrackConfig(PreTrainedConfig):
     tvbi_boxes: str = "referred"
     fallback_stop: bool = True  # command zero velocity when the answer is <NO_EXIST>
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
+    history_dropout: float | None = (
+        None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
+        # must then come from the instruction and the frame, as after a <NO_EXIST> in closed loop [paper: 0.0]
+    )
     wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
     wrong_target_max_iou: float = 0.5  # a "wrong" box must overlap the target's box less than this IoU
 
@@ -378,7 +384,7 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"coarse_grid must be in [1, fine_grid={self.fine_grid}], got {self.coarse_grid}")
         if self.dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {self.dt}")
-        for name in ("wrong_target_rate", "wrong_target_zero_frac"):
+        for name in ("wrong_target_rate", "wrong_target_zero_frac", "history_dropout"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if len(self.waypoint_scale) != 3 or min(self.waypoint_scale) <= 0:

@@ -604,6 +604,9 @@ class RefertrackPolicy(PreTrainedPolicy):
                 hist_boxes = pad_with_earliest_box(hist_boxes, pad[:, :-1].bool())
             if self.training and cfg.wrong_target_rate > 0:
                 hist_boxes = self._inject_wrong_targets(hist_boxes, cat_all[:, :-1], valid_all[:, :-1])
+            if self.training and cfg.history_dropout > 0:
+                blank = torch.rand(b, device=dev) < cfg.history_dropout  # (B,) whole histories -> "not seen"
+                hist_boxes = hist_boxes.masked_fill(blank[:, None, None], 0.0)
         else:
             hist_boxes = torch.zeros(b, t - 1, 4, device=dev)
 

@@ -32,6 +32,7 @@ def tiny_config(**overrides) -> RefertrackConfig:
         cnn_channels=(8, 16, 16, 16, 16),
         pointer_dim=16,
         wrong_target_rate=0.0,
+        history_dropout=0.0,  # training-time randomness off, so that train-mode passes are comparable
         # the batches of most tests carry no measured velocity: state_input and answer_box (on in the tiny preset)
         # are tested with their own batches in test_state_and_answer_box.py
         state_input=False,

@@ -1,5 +1,6 @@
-"""The tiny preset's state_input (measured velocity into the act token) and answer_box (the referred row's box into
-the answer token): each changes the waypoints through its own input, and a missing state is a clear error."""
+"""The tiny preset's state_input (measured velocity into the act token), answer_box (the referred row's box into
+the answer token) and history_dropout (whole TVBI histories blanked in training): each does what it says through its
+own input, and a missing state is a clear error."""
 
 import pytest
 import torch
@@ -72,3 +73,20 @@ def test_a_nan_state_is_rejected():
     batch[schema.STATE_KEY][0, -1, 0] = float("nan")
     with pytest.raises(ValueError, match="observation.state contains NaN"):
         policy.predict_window(batch)
+
+
+def test_history_dropout_blanks_whole_histories_in_training_only():
+    batch = _batch()
+    blank = {**batch, schema.TARGET_BOX_KEY: torch.zeros_like(batch[schema.TARGET_BOX_KEY])}
+    always = _policy(history_dropout=1.0)
+    with torch.no_grad():
+        torch.testing.assert_close(always.train().predict_window(batch)["waypoints"], _waypoints(always.eval(), blank))
+        assert not torch.allclose(_waypoints(always.eval(), batch), _waypoints(always, blank))  # eval: never
+    never = _policy(history_dropout=0.0)
+    with torch.no_grad():
+        torch.testing.assert_close(never.train().predict_window(batch)["waypoints"], _waypoints(never.eval(), batch))
+
+
+def test_history_dropout_out_of_range_names_the_field():
+    with pytest.raises(ValueError, match="history_dropout must be in"):
+        tiny_config(history_dropout=1.5)

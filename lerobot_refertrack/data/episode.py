@@ -168,7 +168,10 @@ class EpisodeRunner:
             cols[schema.TARGET_ATTRS_KEY].append(attribute_ids(state.target.attributes))
             cols[schema.SAMPLE_IS_QA_KEY].append(np.zeros(1, dtype=np.float32))
             cols[schema.ACTION_KEY].append(action.astype(np.float32))
-            executed = action if self.driver is None else self.driver.act(obs, instruction, action, job, step)
+            executed = action
+            if self.driver is not None:
+                executed = self.driver.act(obs, instruction, action, job, step)
+                expert.observe_executed(executed)
             obs, _, terminated, truncated, info = env.step(executed)
             done = bool(terminated or truncated)
             step += 1

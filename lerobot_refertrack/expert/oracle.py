@@ -577,6 +577,13 @@ class OracleExpert:
         }
         return cmd.astype(np.float32)
 
+    def observe_executed(self, command: np.ndarray) -> None:
+        """Another driver executed ``command`` (3,) instead of this step's label (DAgger, executed-command noise):
+        the next command is smoothed from it, and the wall-slide test compares the measured velocity with it, not
+        with a label the robot never received (which made the labels of such states flip between full and zero
+        forward speed)."""
+        self._prev_cmd = np.asarray(command, dtype=np.float64).reshape(3).copy()
+
     @staticmethod
     def _maybe(value: float | None) -> np.ndarray | None:
         return None if value is None else np.array([value])

@@ -212,6 +212,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.attr_head = nn.Linear(d, sum(schema.ATTRIBUTE_CARDINALITY))
         if config.state_input:  # ours: the measured body velocity, added to the act token
             self.p_state = indicator_mlp(3, d, config.indicator_mlp_norm)
+        if config.answer_box:  # ours: the chosen row's box, added to the planner's input
+            self.act_box = indicator_mlp(4, d, config.indicator_mlp_norm)
         self.planner = PlannerHead(d, config.num_waypoints, tuple(config.waypoint_scale))
         self.layout = SequenceLayout(
             instr_len=config.max_instruction_tokens,
@@ -387,32 +389,42 @@ class RefertrackPolicy(PreTrainedPolicy):
         )
         return embeds, mask, roi
 
+    @staticmethod
+    def _chosen(rows: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+        """(B, K, C) per-slot values, (B,) chosen slot -> (B, C) the chosen row's, zeros for <NO_EXIST> (slot K)."""
+        padded = torch.cat([rows, rows.new_zeros(rows.shape[0], 1, rows.shape[-1])], dim=1)  # (B, K+1, C)
+        return padded[torch.arange(rows.shape[0], device=slot.device), slot]
+
     def _answer(
         self,
         slot: torch.Tensor,  # (B,)
-        cat_boxes: torch.Tensor,  # (B, K, 4)
-        cat_valid: torch.Tensor,  # (B, K)
+        box: torch.Tensor,  # (B, 4) the chosen row's box, zeros for <NO_EXIST>
         roi: torch.Tensor | None,  # (B, K, D) the slots' RoI tokens, or None
         state: torch.Tensor | None,  # (B, D) P_state(measured velocity), or None
     ) -> torch.Tensor:
         """(B,) chosen slot -> (B, 3, D) embeddings of [slot token | <NO_EXIST>, </reasoning_refer>, act].
 
-        ``answer_box``: the slot token also carries the chosen row's P_bbox(box) (+ its RoI token), zeros' box for
+        ``answer_box``: the slot token also carries P_bbox(box) (+ the chosen row's RoI token), P_bbox(0) for
         <NO_EXIST>; ``state``: added to the act token (``state_input``)."""
         b = slot.shape[0]
         ids = torch.stack([self.slot_vocab_ids[slot], torch.full_like(slot, self.token_ids[REFER_CLOSE])], dim=1)
         words = self._embed_tokens(ids).view(b, 2, -1)  # (B, 2, D)
         if self.config.answer_box:
-            rows = torch.arange(b, device=slot.device)
-            boxes = torch.cat([cat_boxes * cat_valid.unsqueeze(-1), cat_boxes.new_zeros(b, 1, 4)], dim=1)  # (B, K+1, 4)
-            carry = self.p_bbox(boxes[rows, slot])  # (B, D)
+            carry = self.p_bbox(box)  # (B, D)
             if roi is not None:
-                carry = carry + torch.cat([roi, roi.new_zeros(b, 1, roi.shape[-1])], dim=1)[rows, slot]
+                carry = carry + self._chosen(roi, slot)
             words = torch.cat([(words[:, 0] + carry).unsqueeze(1), words[:, 1:]], dim=1)
         act = self._act().view(1, 1, -1).expand(b, 1, -1)  # (B, 1, D)
         if state is not None:
             act = act + state.unsqueeze(1)
         return torch.cat([words, act], dim=1)
+
+    def _plan(self, h_act: torch.Tensor, box: torch.Tensor | None) -> torch.Tensor:
+        """(B, D) hidden state at the act token -> (B, M, 3) waypoints; with ``answer_box`` the planner also reads
+        the chosen row's (B, 4) box through its own MLP, added to the hidden state."""
+        if self.config.answer_box and box is not None:
+            h_act = h_act + self.act_box(box)
+        return self.planner(h_act)
 
     def _state(self, batch: dict[str, torch.Tensor], b: int, device: torch.device) -> torch.Tensor | None:
         """(B, D) P_state of the current frame's measured velocity (``state_input``), else None."""
@@ -638,13 +650,13 @@ class RefertrackPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"{schema.TARGET_SLOT_KEY} points at an invalid (padding) catalog row: {slot_label[bad].tolist()}"
             )
-        answer = self._answer(slot_label, cat_all[:, -1], valid_all[:, -1], roi, state)
-        full = torch.cat([embeds, answer], dim=1)  # (B, L+3, D)
+        box = self._chosen(cat_all[:, -1] * valid_all[:, -1].unsqueeze(-1), slot_label)  # (B, 4)
+        full = torch.cat([embeds, self._answer(slot_label, box, roi, state)], dim=1)  # (B, L+3, D)
         full_mask = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
         hidden, _ = self._llm(full, full_mask, self._positions(full_mask))
         lp = self.layout.length
         result["refer_logits"] = self._refer_logits(hidden[:, lp - 1], hidden[:, :lp], valid_all[:, -1])
-        result["waypoints"] = self.planner(hidden[:, -1])  # (B, M, 3)
+        result["waypoints"] = self._plan(hidden[:, -1], box)  # (B, M, 3)
         result["h_answer"] = hidden[:, lp - 1 : lp + 1]  # states predicting [<ped_k>, </reasoning_refer>]
         result["slot_label"] = slot_label
         return result
@@ -730,7 +742,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             slot = logits.argmax(-1)  # (B,)
-            answer = self._answer(slot, cat, valid, roi, state)  # (B, 3, D)
+            box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
+            answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
             if cfg.use_kv_cache:  # pass 2: only the 3 new tokens on the cached prefix
                 pos2 = positions[:, -1:] + torch.arange(1, 4, device=dev)
@@ -738,16 +751,14 @@ class RefertrackPolicy(PreTrainedPolicy):
             else:  # full recompute of prefix + answer
                 full = torch.cat([embeds, answer], dim=1)
                 h2, _ = self._llm(full, mask2, self._positions(mask2))
-            h_act = h2[:, -1]
-            box = torch.cat([cat, cat.new_zeros(b, 1, 4)], dim=1)[torch.arange(b, device=dev), slot]  # (B, 4)
+            waypoints = self._plan(h2[:, -1], box)  # (B, M, 3)
         else:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, positions)
-            h_act = hidden[:, -1]
+            waypoints = self.planner(hidden[:, -1])  # (B, M, 3)
             logits = None
             slot = torch.full((b,), k, dtype=torch.long, device=dev)
             box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
             box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
-        waypoints = self.planner(h_act)  # (B, M, 3)
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
         if cfg.tvbi_boxes == "ground_truth":  # the ablation: the FIFO gets the target's true box, not the referred one
             why, hint = "tvbi_boxes='ground_truth'", ": evt_track gives it with --env.expose_target_box=true"

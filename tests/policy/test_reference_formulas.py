@@ -109,9 +109,8 @@ def test_rope_positions_run_over_masked_slots():
 def test_act_token_is_a_parameter_and_pass_two_ends_with_it():
     policy = _policy()
     assert "<act>" not in policy.token_ids and "<act>" not in policy.tokenizer.get_vocab()
-    ans = policy._answer(
-        torch.tensor([2, K]), torch.zeros(2, K, 4), torch.ones(2, K), None, None
-    )  # (B, 3, D): <obj_3> | <NO_EXIST>, </reasoning_refer>, act_token
+    ans = policy._answer(torch.tensor([2, K]), torch.zeros(2, 4), None, None)  # (B, 3, D): <obj_3> | <NO_EXIST>,
+    # </reasoning_refer>, act_token
     emb = policy.llm.get_input_embeddings().weight
     with torch.no_grad():
         torch.testing.assert_close(ans[0, 0], emb[policy.token_ids["<obj_3>"]])

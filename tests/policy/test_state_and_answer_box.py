@@ -45,16 +45,34 @@ def test_state_input_reads_the_current_measured_velocity():
 def test_answer_box_carries_the_referred_rows_box():
     """The answer token = the slot word + P_bbox(that row's box) + its RoI token; <NO_EXIST> carries P_bbox(0)."""
     policy = _policy(answer_box=True)
-    boxes, valid = torch.rand(B, K, 4), torch.ones(B, K)
+    boxes = torch.rand(B, K, 4)
     roi = torch.randn(B, K, policy.d_model)
     slot = torch.tensor([2, K])
     with torch.no_grad():
-        ans = policy._answer(slot, boxes, valid, roi, None)  # (B, 3, D)
+        box = policy._chosen(boxes, slot)
+        torch.testing.assert_close(box, torch.stack([boxes[0, 2], torch.zeros(4)]))
+        ans = policy._answer(slot, box, roi, None)  # (B, 3, D)
         words = policy._embed_tokens(policy.slot_vocab_ids[slot])  # (B, D)
         torch.testing.assert_close(ans[0, 0], words[0] + policy.p_bbox(boxes[0, 2]) + roi[0, 2])
         torch.testing.assert_close(ans[1, 0], words[1] + policy.p_bbox(torch.zeros(4)))
-        plain = _policy(answer_box=False)._answer(slot, boxes, valid, roi, None)
-        torch.testing.assert_close(plain[:, 0], _policy(answer_box=False)._embed_tokens(policy.slot_vocab_ids[slot]))
+        plain = _policy(answer_box=False)
+        torch.testing.assert_close(
+            plain._answer(slot, box, roi, None)[:, 0], plain._embed_tokens(plain.slot_vocab_ids[slot])
+        )
+
+
+def test_answer_box_feeds_the_chosen_box_to_the_planner():
+    policy, batch = _policy(answer_box=True), _batch()
+    h = torch.randn(B, policy.d_model)
+    with torch.no_grad():
+        box = torch.rand(B, 4)
+        torch.testing.assert_close(policy._plan(h, box), policy.planner(h + policy.act_box(box)))
+        assert not torch.allclose(policy._plan(h, box), policy._plan(h, torch.zeros(B, 4)))
+        moved = {**batch, schema.CATALOG_BOXES_KEY: batch[schema.CATALOG_BOXES_KEY].clone()}
+        moved[schema.CATALOG_BOXES_KEY][0, -1, 0] += 0.05  # row 0 = the referred row of sample 0
+        out, out2 = policy.predict_window(batch)["waypoints"], policy.predict_window(moved)["waypoints"]
+        assert not torch.allclose(out[0], out2[0])
+    assert not hasattr(_policy(answer_box=False), "act_box")
 
 
 def test_a_missing_state_names_the_key():

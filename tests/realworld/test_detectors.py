@@ -66,6 +66,7 @@ def test_hog_finds_people_in_a_photograph_and_drives_one_policy_step():
     policy = RefertrackPolicy(cfg).eval()
     pre, post = make_refertrack_pre_post_processors(cfg)
     obs = {schema.IMAGE_KEY: torch.from_numpy(img).permute(2, 0, 1).float() / 255, "task": "Follow the man"}
+    obs[schema.STATE_KEY] = torch.zeros(3)  # the base's measured velocity (the tiny preset's state_input)
     batch = pre(obs)
     assert batch[schema.CATALOG_VALID_KEY].sum() >= 1
     expected = build_catalog(out.boxes_px, (img.shape[1], img.shape[0]), cfg.num_slots)
@@ -93,7 +94,8 @@ def test_yolo11_from_its_yaml_runs_the_whole_path():
     step = next(s for s in pre.steps if type(s).__name__ == "RefertrackDetectorProcessorStep")
     step._detector = det  # the same (biased) network; the step's own tracker
     policy = RefertrackPolicy(cfg).eval()
-    batch = pre({schema.IMAGE_KEY: torch.from_numpy(img).permute(2, 0, 1).float() / 255, "task": "Follow her"})
+    frame = torch.from_numpy(img).permute(2, 0, 1).float() / 255
+    batch = pre({schema.IMAGE_KEY: frame, schema.STATE_KEY: torch.zeros(3), "task": "Follow her"})
     assert batch[schema.CATALOG_VALID_KEY].sum() >= 1
     assert torch.isfinite(post(policy.select_action(batch))).all()
 

@@ -34,10 +34,10 @@ from lerobot_refertrack.policy.feature_cache import (
 )
 from lerobot_refertrack.policy.vision import VisionTower, grid_pool, precision_context
 
-# Columns a policy training on the cache never reads (it ignores the state; track ids are for deployment; the
-# attribute loss needs RoI features, which the cache excludes). Dropped: LeRobot's loader queries every windowed
-# observation.* column H times per sample, and that query is most of a cached step (refertrack-bench cache).
-UNUSED_WITH_CACHE = (schema.STATE_KEY, schema.CATALOG_TRACK_ID_KEY, schema.TARGET_ATTRS_KEY)
+# Columns a policy training on the cache never reads (track ids are for deployment; the attribute loss needs RoI
+# features, which the cache excludes). Dropped: LeRobot's loader queries every windowed observation.* column H times
+# per sample, and that query is most of a cached step (refertrack-bench cache). The state stays: state_input reads it.
+UNUSED_WITH_CACHE = (schema.CATALOG_TRACK_ID_KEY, schema.TARGET_ATTRS_KEY)
 
 
 @dataclasses.dataclass

@@ -197,6 +197,8 @@ def test_lerobot_train_on_the_cache_bf16_checkpointed(setup):
     assert any(type(st).__name__ == "FeatureCacheProcessorStep" for st in pre.steps)  # passes live frames through
     policy.reset()
     frame = LeRobotDataset("local/x", root=src, video_backend="pyav")[5]  # one live frame, the dataset's layout
-    obs = {k: frame[k] for k in (schema.IMAGE_KEY, schema.CATALOG_BOXES_KEY, schema.CATALOG_VALID_KEY)}
+    obs = {
+        k: frame[k] for k in (schema.IMAGE_KEY, schema.STATE_KEY, schema.CATALOG_BOXES_KEY, schema.CATALOG_VALID_KEY)
+    }
     act = policy.select_action(pre({**obs, schema.TASK_KEY: frame[schema.TASK_KEY]}))
     assert act.shape == (1, 3) and torch.isfinite(act).all()

@@ -103,6 +103,7 @@ def train_batch(policy, b: int, gc: GpuBenchConfig, cached: bool, gen: torch.Gen
         schema.TARGET_SLOT_KEY: torch.zeros(b, 1, dtype=torch.long),
         schema.TARGET_BOX_KEY: boxes.view(b, h, k, 4)[:, :, 0],
         schema.ACTION_KEY: 0.3 * torch.randn(b, cfg.num_commands, 3, generator=gen),
+        schema.STATE_KEY: 0.3 * torch.randn(b, h, 3, generator=gen),  # measured velocity (state_input)
         "observation.language.tokens": torch.randint(0, 100, (b, cfg.max_instruction_tokens), generator=gen),
         "observation.language.attention_mask": torch.ones(b, cfg.max_instruction_tokens, dtype=torch.long),
     }
@@ -186,6 +187,7 @@ def bench_streaming(policy, gc: GpuBenchConfig) -> list[dict]:
                     schema.IMAGE_KEY: frames[i].to(gc.device),
                     schema.CATALOG_BOXES_KEY: boxes[i : i + 1].to(gc.device),
                     schema.CATALOG_VALID_KEY: valid[i : i + 1].to(gc.device),
+                    schema.STATE_KEY: torch.zeros(1, 3, device=gc.device),  # measured velocity (state_input)
                     schema.TASK_KEY: ["Follow the person wearing a red t-shirt and blue pants."],
                 }
                 vis.calls.clear()

@@ -54,6 +54,8 @@ class OracleConfig:
     margin_exit: float = 0.5  # m around a robot standing in an inflated margin opened for its path out
     view_tries: int = 40  # path points tested for a line of sight to the target, from the target back
     view_bias: float = 0.6  # rad: on a path with the target in line of sight, the heading leans this far towards it
+    bias_clear: float = 0.6  # m: ... only where a straight drive this far along the leaning heading is free (else the
+    # lean steers the robot into the corner the path goes round); 0: always
     stuck_steps: int = 3  # steps of commanded forward motion without moving before the robot backs out ...
     unstick_steps: int = 4  # ... for this many steps
     goal_tolerance: float = 0.15  # m: within this of the goal, translation stops (only turning)
@@ -63,6 +65,8 @@ class OracleConfig:
     path_spacing: float = 0.1  # m between densified path points
     lookahead: float = 0.7  # m along the path to the chased point
     max_turn: float = 0.7  # rad: a bend sharper than this within the lookahead makes the corner the chased point
+    chase_min: float = 0.35  # m: a chased point nearer the robot than this gives way to the first path point beyond
+    # (a grid path's first cells round a robot in a margin bend every way: chasing them flips forward and reverse)
     people_detour: float = 3.0  # m: a path round the distractors this much longer than the static one is not taken
     # (< 0: the static grid only where the distractors close every way)
     max_expansions: int = 60_000  # A* node budget per plan; beyond it the robot heads straight for the goal
@@ -98,6 +102,13 @@ class OracleConfig:
     stop_distance: float = 1.0  # m: ... this distance (plus the target's speed away)
     block_slip: float = 0.3  # m/s: measured forward speed this far below the last command = slid along a wall ...
     blocked_heading: float = 0.35  # rad: ... then no forward drive until the heading error is below this
+    end_pursue_px: float = 1.0  # x the facing bound: near the route end, the target this visible in the last frame
+    # counts as in view for the pursuit (the grid's sight test with its thicker walls may deny it); < 0: never
+    end_pursue_keep_px: float = 0.5  # x the facing bound: a robot pursuing that way pursues on while it shows this
+    end_near_min: float = 1.3  # m: the pixel hold needs the target's route end at least this far from the robot (a
+    # target walking its last metres at the robot would stop too close); 0: no such check
+    backup_no_approach: bool = True  # a differential robot backing up never drives along its heading towards the
+    # target (turned away from it, the backing-up velocity's projection on the heading could close in)
     holonomic: bool = False  # False: differential commands (vx, 0, wz) as the paper's expert; True: also vy
 
     def __post_init__(self) -> None:
@@ -161,6 +172,7 @@ class OracleExpert:
         self._mode = ""
         self._spot: np.ndarray | None = None  # the end spot chosen near the target's route end
         self._end_hold = False  # the robot held at its end spot last step
+        self._end_pursue = False  # the robot pursued near the route end last step
         self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
         self._unstick = 0  # steps left of backing out of a wall contact
         self.last_info: dict = {}
@@ -395,7 +407,12 @@ class OracleExpert:
         c = self.config
         i_look = min(geo.lookahead_index(path, i0, c.lookahead), len(path) - 1)
         i_chase = geo.turn_index(path, i0, i_look, c.max_turn)
-        chase = path[i_chase] if i_chase > i0 or len(path) == 1 else path[min(i0 + 1, len(path) - 1)]
+        if i_chase <= i0:
+            i_chase = min(i0 + 1, len(path) - 1)
+        near = np.hypot(*(path[i_chase:] - p).T) < c.chase_min  # (M - i_chase,)
+        if near[0] and not near.all():
+            i_chase += int(np.argmin(near))  # the first point beyond chase_min
+        chase = path[i_chase]
         to_chase = chase - p
         n_chase = float(np.hypot(*to_chase))
         u_chase = to_chase / n_chase if n_chase > 1e-6 else np.zeros(2)
@@ -438,16 +455,21 @@ class OracleExpert:
 
         end_phase = self.in_end_phase(state)
         slack = c.end_keep_slack if self._end_hold else 0.0
+        shown = self.target_shown(state)
+        pursue_px = c.end_pursue_keep_px if self._end_pursue else c.end_pursue_px
         pursuit_ok = (
             dist <= c.pursuit_range
             and self._straight_free(state, p, tgt_xy, c.follow_distance)
-            and self._sees(state, p)
+            and (self._sees(state, p) or (end_phase and c.end_pursue_px >= 0 and shown >= pursue_px))
         )
         follow = c.end_follow if end_phase else c.follow_distance
         spot = None
         need_px = c.end_release_px if self._end_hold else c.end_keep_px
         far = c.end_keep_max if self._end_hold else c.end_max
-        if end_phase and self.target_shown(state) >= need_px and c.end_min - slack <= dist <= far:
+        route_left = np.asarray(tgt.remaining_route, dtype=np.float64).reshape(-1, 2)  # (N, 2)
+        route_end = route_left[-1] if len(route_left) else tgt_xy
+        end_clear = float(np.hypot(*(route_end - p))) >= c.end_near_min - slack
+        if end_phase and shown >= need_px and c.end_min - slack <= dist <= far and end_clear:
             spot = p  # the camera shows the target within the band near its route end: stay there
         elif end_phase and not pursuit_ok:
             spot = self.end_spot(state)
@@ -495,6 +517,7 @@ class OracleExpert:
                 ff = tgt_vel * c.feedforward
                 v_world = u_chase * max(speed, 0.0) + (ff if float(u_chase @ ff) > 0 else 0.0)
         self._mode = mode
+        self._end_pursue = end_phase and mode == "pursue"
         # Never faster towards the target than the robot can stop from before stop_distance (braking at stop_decel),
         # plus the target's own speed away: a path that passes the target is driven, not rammed.
         u_to = -u_away
@@ -529,7 +552,10 @@ class OracleExpert:
         travelling = mode in ("path", "end_go") and not reverse and not holonomic
         desired_yaw = math.atan2(to_chase[1], to_chase[0]) if travelling and n_chase > 1e-6 else face_target
         if travelling and line_of_sight(p, tgt_xy, state.grid):  # keep the camera on the target where it can
-            desired_yaw += float(np.clip(wrap_angle(face_target - desired_yaw), -c.view_bias, c.view_bias))
+            leaning = desired_yaw + float(np.clip(wrap_angle(face_target - desired_yaw), -c.view_bias, c.view_bias))
+            ahead = p + c.bias_clear * np.array([math.cos(leaning), math.sin(leaning)])
+            if c.bias_clear <= 0 or self._straight_free(state, p, ahead):
+                desired_yaw = leaning
         ang_err = wrap_angle(desired_yaw - yaw)
         wz = float(geo.pd_command(np.array([ang_err]), self._maybe(self._prev_ang_err), c.kp_ang, c.kd_ang, dt)[0])
         self._prev_ang_err = ang_err
@@ -541,6 +567,8 @@ class OracleExpert:
                 fwd = 0.0
             if slipped and abs(ang_err) > c.blocked_heading:
                 fwd = min(fwd, 0.0)
+            if c.backup_no_approach and backup and fwd * float(np.array([math.cos(yaw), math.sin(yaw)]) @ u_to) > 0:
+                fwd = 0.0
             v = np.array([fwd, 0.0])
 
         # Wall contact: forward commanded, no motion measured. Back out for a few steps (a replan follows).
@@ -574,6 +602,7 @@ class OracleExpert:
             "chase": chase,
             "closest_ahead": closest,
             "v_to_target": v_to_target,  # m/s of the wanted world velocity towards the target, before backing up
+            "forward": float(desired[0]),  # m/s: the wanted body-frame forward speed, before the smoothing
         }
         return cmd.astype(np.float32)
 

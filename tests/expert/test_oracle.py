@@ -216,3 +216,68 @@ def test_plans_past_people_who_close_every_way():
     cells = s.grid.world_to_cell(path)
     assert not s.grid.occupied[cells[:, 0], cells[:, 1]].any()  # through a gap, not the straight line through the wall
     assert np.hypot(*(path[-1] - s.target.position)) < 1e-9
+
+
+def test_near_the_route_end_the_pixels_let_it_pursue_past_a_person_on_the_line():
+    s = _finished(make_state([0.5, 3.0], 0.0, [3.3, 3.0]), visible_px=100)  # 2.8 m, 1.2x the facing bound
+    person = replace(s.target, id=1, is_target=False, position=np.array([3.0, 3.05]), status="paused")
+    s = replace(s, humans=(s.target, person))  # on the grid's line of sight, 1.5 m past where the pursuit stops
+    ex = OracleExpert(STILL)
+    assert not ex._sees(s, s.robot.position)
+    ex.act(s)
+    assert ex.last_info["mode"] == "pursue"  # the camera shows it: the pursuit goes on
+    blind = OracleExpert(replace(STILL, end_pursue_px=-1.0))
+    blind.act(s)
+    assert blind.last_info["mode"] != "pursue"
+
+
+def test_no_pixel_hold_where_the_target_walks_its_last_metres_at_the_robot():
+    s = _finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=400)  # 1.7 m, well over the facing bound
+    coming = replace(
+        s.target, status="walking", velocity=np.array([-0.8, 0.0]), remaining_route=np.array([[2.7, 3.0], [2.2, 3.0]])
+    )
+    s = replace(s, humans=(coming,))  # its route ends 1.2 m from the robot (the end point closer than end_near_min)
+    ex = OracleExpert(STILL)
+    ex.act(s)
+    assert ex.last_info["mode"] != "end_hold"
+    old = OracleExpert(replace(STILL, end_near_min=0.0))
+    old.act(s)
+    assert old.last_info["mode"] == "end_hold"
+
+
+def test_the_chased_point_is_never_at_the_robots_feet():
+    ex = OracleExpert()
+    p = np.array([2.0, 3.0])
+    # a grid path leaving a margin: two cells beside the robot that bend every way, then straight on west
+    head = np.array([p, [1.95, 3.05], [1.9, 2.98], [1.85, 3.02]])
+    path = np.concatenate([head, np.stack([np.linspace(1.75, 0.5, 13), np.full(13, 3.0)], axis=1)])
+    chase, _, n_chase, _ = ex._chase_point(path, 0, p)
+    assert n_chase >= ex.config.chase_min and chase[0] < p[0]
+    _, _, n_old, _ = OracleExpert(OracleConfig(chase_min=0.0))._chase_point(path, 0, p)
+    assert n_old < ex.config.chase_min  # the bend right beside the robot was chased before
+
+
+def test_backing_up_never_drives_towards_the_target():
+    # DT val episode 20: backing up while on its way to an end spot, turned away from the target, the robot drove its
+    # heading's share of the wanted velocity towards the target (0.91 m -> 0.63 m, steps 207-213)
+    pytest.importorskip("lerobot_refertrack.sim.env")
+    import gymnasium as gym
+
+    import lerobot_refertrack.sim  # noqa: F401
+
+    env = gym.make("gym_evt_track/DT", image_size=128, suite="val", render_mode=None)
+    ex = OracleExpert()
+    env.reset(seed=20)
+    backups, done = 0, False
+    while not done:
+        s = env.unwrapped.sim_state()
+        cmd = ex.act(s)
+        if ex.last_info["mode"] == "backup":
+            backups += 1
+            to = (s.target.position - s.robot.position) / max(ex.last_info["distance"], 1e-9)
+            # the wanted forward speed (the smoothing then brakes to it within the acceleration limit)
+            assert ex.last_info["forward"] * (np.cos(s.robot.yaw) * to[0] + np.sin(s.robot.yaw) * to[1]) <= 1e-9
+        _, _, term, trunc, info = env.step(cmd)
+        done = term or trunc
+    env.close()
+    assert backups > 5 and info["sr"] == 1.0

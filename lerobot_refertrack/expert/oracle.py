@@ -7,16 +7,17 @@ Each step:
    within ``end_min``-``end_max``, stand still facing it; else, out of straight reach, go to and hold a spot on rings
    round the route's end point that sees it past walls and people (the target's width included) and keeps out of
    its way;
-2. pursuit: with the target within ``pursuit_range``, in view past walls and people and a free straight line to it,
-   face it and hold ``follow_distance`` (``end_follow`` near the route end) along the line (PD, the target's radial
-   speed as feed-forward);
+2. pursuit: with the target within ``pursuit_range``, in view past walls and people (near the route end also: shown
+   in the last frame, ``end_pursue_px``) and a free straight line to it, face it and hold ``follow_distance``
+   (``end_follow`` near the route end) along the line (PD, the target's radial speed as feed-forward);
 3. otherwise the shortest path to the target (A* on the grid inflated by the robot radius, distractors as discs,
    unless they close every way or make the path ``people_detour`` longer: people do not block the robot), its goal the
    point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the corner
-   on a large turn), the heading along the path leaning towards a target in line of sight;
+   on a large turn; never nearer than ``chase_min``), the heading along the path leaning towards a target in line of
+   sight where the leaning heading is free for ``bias_clear``;
 4. never faster towards the target than the robot can stop from before ``stop_distance``; back up, facing the
    target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining route walked at
-   its top speed (``predict_positions``), at its closing speed and more;
+   its top speed (``predict_positions``), at its closing speed and more, never driving along its heading towards it;
 5. a wall contact (forward commanded, no motion) backs the robot out for a few steps, a slide along a wall (measured
    speed below the command) turns it before it drives on; acceleration smoothing within the robot's limits.
 

@@ -1,4 +1,4 @@
-"""The checkpoint committed under checkpoints/: small, loadable offline, and evaluated by refertrack-eval as is."""
+"""The checkpoints committed under checkpoints/: small, loadable offline, and evaluated by refertrack-eval as is."""
 
 import json
 from pathlib import Path
@@ -7,30 +7,38 @@ import pytest
 
 from lerobot_refertrack.sim import evaluate
 
-CKPT = Path(__file__).parent.parent / "checkpoints" / "refertrack_tiny_v2"
+ROOT = Path(__file__).parent.parent / "checkpoints"
+CKPTS = {"round0": ROOT / "refertrack_tiny_v2", "round4": ROOT / "refertrack_tiny_v3"}  # label in eval/episodes.jsonl
 MAX_FOLDER_BYTES = 20 * 1024 * 1024  # issue 9: the checkpoints/ folder stays under 20 MB
+each = pytest.mark.parametrize("label", sorted(CKPTS))
 
 
-def test_checkpoints_folder_is_small_and_has_a_card():
-    total = sum(f.stat().st_size for f in CKPT.parent.rglob("*") if f.is_file())
+def test_checkpoints_folder_is_small():
+    total = sum(f.stat().st_size for f in ROOT.rglob("*") if f.is_file())
     assert total < MAX_FOLDER_BYTES, f"checkpoints/ holds {total} bytes, over {MAX_FOLDER_BYTES}"
-    card = (CKPT / "README.md").read_text()
+
+
+@each
+def test_has_a_card_with_its_commands(label):
+    card = (CKPTS[label] / "README.md").read_text()
     assert "lerobot-train --config_path=configs/train_tiny.json" in card  # the command that made it
 
 
-def test_loads_offline_and_acts():
+@each
+def test_loads_offline_and_acts(label):
     from lerobot_refertrack.policy.modeling_refertrack import RefertrackPolicy
 
-    policy = RefertrackPolicy.from_pretrained(str(CKPT))
+    policy = RefertrackPolicy.from_pretrained(str(CKPTS[label]))
     cfg = policy.config
     assert (cfg.preset, cfg.num_slots, cfg.image_size) == ("tiny", 8, 128)
 
 
-def test_refertrack_eval_runs_it(tmp_path):
+@each
+def test_refertrack_eval_runs_it(tmp_path, label):
     out = tmp_path / "finals.json"
     evaluate.main(
         [
-            "--policy-path", str(CKPT), "--splits", "STT", "--image-size", "128", "--n-episodes", "1",
+            "--policy-path", str(CKPTS[label]), "--splits", "STT", "--image-size", "128", "--n-episodes", "1",
             "--batch-size", "1", "--episode-length", "6", "--output", str(out),
         ]
     )  # fmt: skip
@@ -39,14 +47,15 @@ def test_refertrack_eval_runs_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_reproduces_its_first_readme_episodes(tmp_path):
+@each
+def test_reproduces_its_first_readme_episodes(tmp_path, label):
     """The first 4 STT val episodes end as the README's run recorded them (eval/episodes.jsonl, same seeds)."""
     from lerobot_refertrack.bench import eval as bench_eval
 
-    recorded = [json.loads(line) for line in (CKPT / "eval" / "episodes.jsonl").read_text().splitlines()]
+    recorded = [json.loads(line) for line in (CKPTS[label] / "eval" / "episodes.jsonl").read_text().splitlines()]
     want = {e["seed"]: e for e in recorded if e["split"] == "STT"}
     cfg = bench_eval.EvalConfig(
-        methods=[f"round0={CKPT}"], splits=["STT"], n_episodes=4, image_size=128, num_slots=8, videos=0,
+        methods=[f"{label}={CKPTS[label]}"], splits=["STT"], n_episodes=4, image_size=128, num_slots=8, videos=0,
         out=str(tmp_path / "out"),
     )  # fmt: skip
     rows = bench_eval.run(cfg)

@@ -285,7 +285,7 @@ class RefertrackConfig(PreTrainedConfig):
         None  # add P_state(observation.state, the measured body velocity) to the act token [paper: False]
     )
     answer_box: bool | None = (
-        None  # the Refer-CoT answer token also carries the referred row's box (+RoI) embedding [paper: False]
+        None  # the referred row's box reaches the answer token (P_bbox + RoI) and the planner (an MLP) [paper: False]
     )
 
     # --- loss ---

@@ -41,12 +41,9 @@ cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_ST
 ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
 beta() { IFS=, read -ra b <<< "$DAGGER_BETAS"; echo "${b[$(($1 - 1))]:-${b[-1]}}"; }  # beta <round>
 train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
-  local init=(--config_path=configs/train_tiny.json)
-  if [ -n "${4:-}" ]; then  # fine-tune: the checkpoint's config and weights, this run's data and schedule
-    init=(--policy.path="$4" --dataset.repo_id=local/evt_track_mix --dataset.video_backend=pyav --num_workers=2
-          --log_freq=50 --seed=1000 --wandb.enable=false --policy.push_to_hub=false)
-  fi
-  run "$BIN/lerobot-train" "${init[@]}" --dataset.root="$2" --steps="$3" \
+  local init=()  # fine-tune: the checkpoint's policy config and weights; the run's settings stay the config file's
+  [ -n "${4:-}" ] && init=(--policy.path="$4")
+  run "$BIN/lerobot-train" --config_path=configs/train_tiny.json "${init[@]}" --dataset.root="$2" --steps="$3" \
       --batch_size="$BATCH_SIZE" --save_freq="${SAVE_FREQ:-$3}" --output_dir="$R/train$1"
 }
 

@@ -47,6 +47,8 @@ class OracleConfig:
     follow_distance: float = 1.2  # m: the goal lies this far behind the target (the paper's ~1.2 m)
     backup_distance: float = 1.0  # m: the target closer than this (now or within safety_s), the robot backs up ...
     backup_gain: float = 1.5  # m/s per m: ... at the target's closing speed plus this per metre inside follow_distance
+    backup_hold_within: float = 1.2  # m: a target predicted within backup_distance but not walking at a robot beyond
+    # this distance (turning in place, paused) does not make it back up or stop approaching (the stop cap applies)
     predict_s: float = 2.0  # s of the target's remaining route predicted at its top speed
     safety_s: float = 1.5  # s: the target predicted within backup_distance this soon already makes the robot back up
     reverse_within: float = 1.0  # m: a differential robot reverses (facing the target) to a goal behind it this close
@@ -84,7 +86,11 @@ class OracleConfig:
     end_range: float = 2.5  # m of the target's remaining route below which the robot heads for an end spot
     end_radii: tuple[float, ...] = (1.4, 1.7, 2.0)  # m from the route's end point: the candidate spots' rings ...
     end_angles: int = 24  # ... each with this many spots
-    end_follow: float = 1.6  # m: the pursuit's distance near the route end (inside the success band of 1-3 m)
+    end_follow: float = 1.6  # m: the pursuit's distance near the route end (inside the success band of 1-3 m) ...
+    end_follow_px: float = 2.0  # x the facing bound: ... shortened (down to follow_distance) where the last frame shows
+    # the target less than this, to the distance that would show it this much (pixels fall as 1/d^2); < 0: never
+    end_pursue_near: float = 0.3  # m: near the route end, with the target shown and at most this beyond the pursuit's
+    # distance, the pursuit needs no free straight line (it barely translates; a robot by a wall fails that test)
     end_min: float = 1.3  # m: the robot's own position is a good end spot from this far from the end point ...
     end_max: float = 2.0  # ... up to this far (a short person's pixels fall below the facing bound beyond ~2.1 m)
     end_view_halfwidth: float = 0.2  # m: a spot sees the end point and the points this far to either side of it
@@ -105,12 +111,27 @@ class OracleConfig:
     blocked_heading: float = 0.35  # rad: ... then no forward drive until the heading error is below this
     end_pursue_px: float = 1.0  # x the facing bound: near the route end, the target this visible in the last frame
     # counts as in view for the pursuit (the grid's sight test with its thicker walls may deny it); < 0: never
+    end_spot_whole: bool = True  # an end spot's sight of the route end counts low furniture as hiding (the legs)
+    arrived_no_keep: bool = True  # once the target has arrived, the pixel pursuit needs end_pursue_px (no keep)
+    pursue_px_anywhere: bool = True  # the pixels count as in view for the pursuit away from the route end too (the
+    # grid's thicker walls deny the view past a wall's end right beside the robot)
     end_pursue_keep_px: float = 0.5  # x the facing bound: a robot pursuing that way pursues on while it shows this
     end_near_min: float = 1.3  # m: the pixel hold needs the target's route end at least this far from the robot (a
     # target walking its last metres at the robot would stop too close); 0: no such check
+    end_hold_reach: float = 2.0  # m: ... and at most this far (a target walking its last metres away from a robot that
+    # holds would stop where its pixels fall below the facing bound); < 0: no such check
     backup_no_approach: bool = True  # a differential robot backing up never drives along its heading towards the
     # target (turned away from it, the backing-up velocity's projection on the heading could close in)
     holonomic: bool = False  # False: differential commands (vx, 0, wz) as the paper's expert; True: also vy
+    end_holonomic: bool = True  # also vy, near the route end only: the robot faces the target on its way to a spot
+    backup_holonomic: bool = True  # also vy while backing up: facing the target, it backs away along the first free
+    # direction turned up to escape_turns from straight away (a wall behind it no longer traps it)
+    escape_turns: tuple[float, ...] = (0.0, 0.5, -0.5, 1.0, -1.0, 1.5, -1.5)  # rad from straight away, in this order
+    sidestep_speed: float = 1.0  # m/s across the line of sight, near the route end, away from a person hiding the
+    # target (holonomic there), while the frame shows it below the facing bound ...
+    sidestep_clearance: float = 0.3  # m: ... and that person stands within its radius plus this of the line
+    sidestep_until_px: float = 1.5  # x the facing bound: a robot stepping aside goes on until the frame shows this
+    escape_probe: float = 0.5  # m of straight drive that must be free along the chosen direction
 
     def __post_init__(self) -> None:
         if self.follow_distance <= 0 or self.lookahead <= 0 or self.path_spacing <= 0:
@@ -165,8 +186,7 @@ class OracleExpert:
         self._static_blocked = None
         self._tight_key = None
         self._tight_blocked = None
-        self._view_key = None
-        self._view_blocked = None
+        self._view_blocked: dict = {}  # (grid id, whole) -> the inflated sight grid
         self._prev_lin_err: float | None = None
         self._prev_ang_err: float | None = None
         self._prev_cmd = np.zeros(3)
@@ -237,18 +257,52 @@ class OracleExpert:
         here = np.hypot(*(centres - a).T) >= radii  # a person already touching the robot does not block its way out
         return not bool(((geo.segment_point_distance(a, end, centres) < radii) & here).any())
 
-    def _view(self, state) -> np.ndarray:
-        """The static grid inflated by ``view_margin`` (for sight tests), cached per episode."""
-        key = id(state.grid.occupied)
-        if key != self._view_key:
-            self._view_blocked = geo.inflate(state.grid.occupied, self.config.view_margin / state.grid.resolution)
-            self._view_key = key
-        return self._view_blocked
+    def _escape(self, state, p: np.ndarray, u_away: np.ndarray) -> np.ndarray:
+        """The unit world direction (2,) to back away along: ``u_away`` turned by the first of ``escape_turns`` with
+        ``escape_probe`` of free straight drive; ``u_away`` when none is free."""
+        c = self.config
+        for turn in c.escape_turns:
+            cs, sn = math.cos(turn), math.sin(turn)
+            d = np.array([cs * u_away[0] - sn * u_away[1], sn * u_away[0] + cs * u_away[1]])
+            if self._straight_free(state, p, p + c.escape_probe * d):
+                return d
+        return u_away
 
-    def _view_clear(self, state, a: np.ndarray, b: np.ndarray) -> bool:
+    def _sidestep(self, state, p: np.ndarray, tgt: np.ndarray) -> np.ndarray | None:
+        """The unit world direction (2,) across the line of sight that leads away from the nearest other person
+        on it (within its radius plus ``sidestep_clearance``, between the robot and the target), where the walls
+        leave the line clear and ``escape_probe`` of straight drive that way is free; None otherwise."""
+        c = self.config
+        others = [h for h in state.humans if not h.is_target]
+        if not others or not self._view_clear(state, p, tgt):
+            return None
+        centres = np.array([h.position for h in others], dtype=np.float64)  # (P, 2)
+        radii = np.array([h.radius for h in others]) + c.sidestep_clearance  # (P,)
+        line = tgt - p
+        n = float(np.hypot(*line))
+        along = (centres - p) @ line / max(n * n, 1e-9)  # (P,) fraction of the way to the target
+        gap = geo.segment_point_distance(p, tgt, centres)  # (P,)
+        on = (gap < radii) & (along > 0) & (along < 1)
+        if not on.any():
+            return None
+        j = int(np.flatnonzero(on)[np.argmin(gap[on])])
+        across = np.array([-line[1], line[0]]) / max(n, 1e-9)  # (2,) unit, left of the line
+        side = -across if float((centres[j] - p) @ across) > 0 else across
+        return side if self._straight_free(state, p, p + c.escape_probe * side) else None
+
+    def _view(self, state, whole: bool = False) -> np.ndarray:
+        """The grid's opaque cells (``whole``: every occupied cell, low furniture too) inflated by ``view_margin``
+        (for sight tests), cached per episode."""
+        key = (id(state.grid.occupied), whole)
+        if key not in self._view_blocked:
+            cells = state.grid.occupied if whole else state.grid.sight_blocked
+            self._view_blocked[key] = geo.inflate(cells, self.config.view_margin / state.grid.resolution)
+        return self._view_blocked[key]
+
+    def _view_clear(self, state, a: np.ndarray, b: np.ndarray, whole: bool = False) -> bool:
         """Whether the segment ``a`` -> ``b`` crosses no cell of ``_view`` (the cells within ``view_margin`` of ``a``
         and ``b`` are ignored: the robot or the person may stand in the thickened margin)."""
-        grid, blocked = state.grid, self._view(state)
+        grid, blocked = state.grid, self._view(state, whole)
         d = float(np.hypot(*(b - a)))
         n = max(2, int(np.ceil(d / (0.5 * grid.resolution))) + 1)
         t = np.linspace(0.0, 1.0, n)
@@ -259,16 +313,19 @@ class OracleExpert:
         keep = (t * d > self.config.view_margin + grid.resolution) & ((1 - t) * d > self.config.view_margin)
         return not bool(blocked[rc[keep, 0], rc[keep, 1]].any())
 
-    def _sees(self, state, xy: np.ndarray, point: np.ndarray | None = None, halfwidth: float = 0.0) -> bool:
-        """Whether ``point`` (the target by default) is in view from ``xy``: no wall cell and no other person on the
-        line of sight; with ``halfwidth``, also on the lines to the points that far to either side of it."""
+    def _sees(
+        self, state, xy: np.ndarray, point: np.ndarray | None = None, halfwidth: float = 0.0, whole: bool = False
+    ) -> bool:
+        """Whether ``point`` (the target by default) is in view from ``xy``: no opaque cell (``whole``: no occupied
+        cell, so that low furniture hides no leg either) and no other person on the line of sight; with
+        ``halfwidth``, also on the lines to the points that far to either side of it."""
         tgt = np.asarray(state.target.position if point is None else point, dtype=np.float64)
         ends = [tgt]
         if halfwidth > 0:
             d = tgt - xy
             side = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-9) * halfwidth  # (2,) across the view
             ends += [tgt + side, tgt - side]
-        if not all(self._view_clear(state, xy, e) for e in ends):
+        if not all(self._view_clear(state, xy, e, whole) for e in ends):
             return False
         others = [h for h in state.humans if not h.is_target]
         if not others:
@@ -299,7 +356,8 @@ class OracleExpert:
             near = min(float(geo.segment_point_distance(a, b, xy[None])[0]) for a, b in zip(route[:-1], route[1:]))
             if near < c.end_route_clearance:
                 return False
-        return self._sees(state, xy, end, c.end_view_halfwidth if halfwidth is None else halfwidth)
+        hw = c.end_view_halfwidth if halfwidth is None else halfwidth
+        return self._sees(state, xy, end, hw, whole=c.end_spot_whole)
 
     def in_end_phase(self, state) -> bool:
         """Whether the target has finished its route or has at most ``end_range`` of it left (never when < 0)."""
@@ -307,6 +365,13 @@ class OracleExpert:
         if c.end_range < 0:
             return False
         return tgt.status == "finished" or path_length(np.asarray(tgt.remaining_route).reshape(-1, 2)) <= c.end_range
+
+    def arrived(self, state) -> bool:
+        """Whether the target has finished its route or stands within ``end_shown_m`` of its end point."""
+        tgt = state.target
+        route = np.asarray(tgt.remaining_route, dtype=np.float64).reshape(-1, 2)
+        end = route[-1] if len(route) else tgt.position
+        return tgt.status == "finished" or float(np.hypot(*(tgt.position - end))) <= self.config.end_shown_m
 
     def end_spot(self, state) -> np.ndarray | None:
         """Where to wait for the target at its route end: None while more than ``end_range`` of route is left; the
@@ -322,8 +387,7 @@ class OracleExpert:
         slack = c.end_keep_slack if self._end_hold else 0.0
         # Sight by the grid alone holds the robot only while the target is still on its way: once it stands at its
         # end, the camera must show it (the hold on the pixels, in ``act``).
-        arrived = tgt.status == "finished" or float(np.hypot(*(tgt.position - end))) <= c.end_shown_m
-        if not (arrived and self.target_shown(state) < 1.0):
+        if not (self.arrived(state) and self.target_shown(state) < 1.0):
             # Where it stands is a good spot: within the band (with slack, and sight of the end point's centre only,
             # when already holding there).
             halfwidth = 0.0 if self._end_hold else None
@@ -444,7 +508,7 @@ class OracleExpert:
         dist = float(np.hypot(*to_target))
         tgt_vel = np.asarray(tgt.velocity, dtype=np.float64)
         u_away = -to_target / max(dist, 1e-6)  # unit, target -> robot
-        closing = max(0.0, -float(tgt_vel @ u_away))  # m/s the target walks at the robot
+        closing = max(0.0, float(tgt_vel @ u_away))  # m/s the target walks at the robot (u_away: target -> robot)
 
         # Where the target will be: its remaining route at its top speed (the oracle may read it), and how close it
         # comes to where the robot stands now within the safety horizon.
@@ -452,24 +516,36 @@ class OracleExpert:
         k = max(1, int(round(c.safety_s / dt)))
         closest = float(np.hypot(*(future[: k + 1] - p).T).min())
         face_target = math.atan2(to_target[1], to_target[0])
-        holonomic = c.holonomic and float(lim.max_velocity[1]) > 1e-6
-
         end_phase = self.in_end_phase(state)
+        can_strafe = float(lim.max_velocity[1]) > 1e-6
+        holonomic = (c.holonomic or (c.end_holonomic and end_phase)) and can_strafe
         slack = c.end_keep_slack if self._end_hold else 0.0
         shown = self.target_shown(state)
-        pursue_px = c.end_pursue_keep_px if self._end_pursue else c.end_pursue_px
+        # a robot pursuing on the pixels pursues on at fewer, until the target has arrived (then it must be shown)
+        keep = self._end_pursue and not (c.arrived_no_keep and self.arrived(state))
+        pursue_px = c.end_pursue_keep_px if keep else c.end_pursue_px
+        follow = c.follow_distance
+        if end_phase:
+            follow = c.end_follow
+            if 0 < shown < c.end_follow_px:
+                follow = float(np.clip(dist * math.sqrt(shown / c.end_follow_px), c.follow_distance, c.end_follow))
+        shown_ok = (end_phase or c.pursue_px_anywhere) and c.end_pursue_px >= 0 and shown >= pursue_px
+        shown_near = end_phase and shown_ok
         pursuit_ok = (
             dist <= c.pursuit_range
-            and self._straight_free(state, p, tgt_xy, c.follow_distance)
-            and (self._sees(state, p) or (end_phase and c.end_pursue_px >= 0 and shown >= pursue_px))
+            and (
+                (shown_near and dist <= follow + c.end_pursue_near)
+                or self._straight_free(state, p, tgt_xy, c.follow_distance)
+            )
+            and (self._sees(state, p) or shown_ok)
         )
-        follow = c.end_follow if end_phase else c.follow_distance
         spot = None
         need_px = c.end_release_px if self._end_hold else c.end_keep_px
         far = c.end_keep_max if self._end_hold else c.end_max
         route_left = np.asarray(tgt.remaining_route, dtype=np.float64).reshape(-1, 2)  # (N, 2)
         route_end = route_left[-1] if len(route_left) else tgt_xy
-        end_clear = float(np.hypot(*(route_end - p))) >= c.end_near_min - slack
+        to_end = float(np.hypot(*(route_end - p)))
+        end_clear = to_end >= c.end_near_min - slack and (c.end_hold_reach < 0 or to_end <= c.end_hold_reach + slack)
         if end_phase and shown >= need_px and c.end_min - slack <= dist <= far and end_clear:
             spot = p  # the camera shows the target within the band near its route end: stay there
         elif end_phase and not pursuit_ok:
@@ -517,8 +593,13 @@ class OracleExpert:
                 self._prev_lin_err = remaining
                 ff = tgt_vel * c.feedforward
                 v_world = u_chase * max(speed, 0.0) + (ff if float(u_chase @ ff) > 0 else 0.0)
+        below = shown < (c.sidestep_until_px if self._mode == "sidestep" else 1.0)
+        side = self._sidestep(state, p, tgt_xy) if end_phase and holonomic and below else None
+        if side is not None:  # a person hides the target near its route end: step aside, facing it
+            mode = "sidestep"
+            v_world = v_world - float(v_world @ side) * side + c.sidestep_speed * side
         self._mode = mode
-        self._end_pursue = end_phase and mode == "pursue"
+        self._end_pursue = (end_phase or c.pursue_px_anywhere) and mode == "pursue"
         # Never faster towards the target than the robot can stop from before stop_distance (braking at stop_decel),
         # plus the target's own speed away: a path that passes the target is driven, not rammed.
         u_to = -u_away
@@ -528,15 +609,21 @@ class OracleExpert:
         if v_to > cap:
             v_world = v_world - (v_to - cap) * u_to
         v_to_target = float(v_world @ u_to)
-        # backing up: the target is (or within the safety horizon will be) closer than backup_distance
-        backup = min(dist, closest) < c.backup_distance
+        # backing up: the target is (or within the safety horizon will be) closer than backup_distance; a target
+        # predicted close but not walking at a robot beyond backup_hold_within does not stop it approaching
+        back = closing + c.backup_gain * max(c.follow_distance - dist, 0.0)  # m/s away from the target
+        backup = min(dist, closest) < c.backup_distance and (back > 0 or dist <= c.backup_hold_within)
         if backup:
             mode = "backup"
-            back = closing + c.backup_gain * max(c.follow_distance - dist, 0.0)  # m/s away from the target
-            v_away = float(v_world @ u_away)
+            away = self._escape(state, p, u_away) if c.backup_holonomic and can_strafe else u_away
+            v_away = float(v_world @ away)
             if v_away < back:
-                v_world = v_world + (back - v_away) * u_away
+                v_world = v_world + (back - v_away) * away
+            v_to = float(v_world @ u_to)
+            if v_to > 0:  # on a turned escape direction the rest of the wanted velocity may close in: not now
+                v_world = v_world - v_to * u_to
             self._prev_lin_err = None
+            holonomic = holonomic or (c.backup_holonomic and can_strafe)
 
         # A wall slid along (measured forward speed below the last command): the next commands start from the
         # measured velocity, and the robot turns before it drives forward again.
@@ -604,6 +691,7 @@ class OracleExpert:
             "closest_ahead": closest,
             "v_to_target": v_to_target,  # m/s of the wanted world velocity towards the target, before backing up
             "forward": float(desired[0]),  # m/s: the wanted body-frame forward speed, before the smoothing
+            "lateral": float(desired[1]),  # m/s: the wanted body-frame sideways speed (0 unless holonomic now)
         }
         return cmd.astype(np.float32)
 

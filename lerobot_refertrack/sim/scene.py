@@ -32,6 +32,8 @@ class SceneConfig:
     furniture_per_room: tuple[int, int] = (1, 3)  # furniture pieces per room, inclusive range
     door_clearance_m: float = 1.0  # no furniture this close to a door centre
     resolution_m: float = 0.1  # occupancy grid cell size
+    opaque_height_m: float = 1.0  # furniture at least this tall hides people in the grid's opaque layer (tables,
+    # desks, sofas and crates are lower: the camera, 0.78 m up, sees a person's upper body over them)
     max_walls: int = 40  # wall boxes the MuJoCo model reserves
     max_furniture: int = 30  # furniture boxes the MuJoCo model reserves
 
@@ -191,8 +193,20 @@ def _place_furniture(
             break
 
 
-def rasterize(boxes: list[Box], width: float, depth: float, resolution: float) -> OccupancyGrid:
-    """The occupancy grid of ``boxes`` over the floor [0, width] x [0, depth], with an occupied border."""
+def rasterize(
+    boxes: list[Box], width: float, depth: float, resolution: float, opaque_height: float | None = None
+) -> OccupancyGrid:
+    """The occupancy grid of ``boxes`` over the floor [0, width] x [0, depth], with an occupied border; with
+    ``opaque_height``, its ``opaque`` layer holds only the boxes at least that tall (the ones that hide a person)."""
+    occ = _cells(boxes, width, depth, resolution)
+    opaque = None
+    if opaque_height is not None:
+        opaque = _cells([b for b in boxes if 2 * b.half[2] >= opaque_height], width, depth, resolution)
+    return OccupancyGrid(occupied=occ, resolution=resolution, origin=np.zeros(2), opaque=opaque)
+
+
+def _cells(boxes: list[Box], width: float, depth: float, resolution: float) -> np.ndarray:
+    """``(rows, cols)`` bool: the cells ``boxes`` cover on the floor [0, width] x [0, depth], and the border."""
     cols, rows = int(np.ceil(width / resolution)), int(np.ceil(depth / resolution))
     occ = np.zeros((rows, cols), dtype=bool)
     xs = (np.arange(cols) + 0.5) * resolution
@@ -209,7 +223,7 @@ def rasterize(boxes: list[Box], width: float, depth: float, resolution: float) -
             rm[np.clip(int(cy / resolution), 0, rows - 1)] = True
         occ[np.ix_(rm, cm)] = True
     occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
-    return OccupancyGrid(occupied=occ, resolution=resolution, origin=np.zeros(2))
+    return occ
 
 
 def inflate(grid: OccupancyGrid, radius: float) -> np.ndarray:
@@ -240,7 +254,7 @@ def generate_scene(rng: np.random.Generator, cfg: SceneConfig = SceneConfig()) -
     for room in rooms:
         _place_furniture(room, doors, rng, cfg, furniture)
     walls, furniture = walls[: cfg.max_walls], furniture[: cfg.max_furniture]
-    grid = rasterize(walls + furniture, width, depth, cfg.resolution_m)
+    grid = rasterize(walls + furniture, width, depth, cfg.resolution_m, cfg.opaque_height_m)
     free = ~inflate(grid, 0.3)
     labels, n = ndimage.label(free)
     if n == 0:

@@ -45,6 +45,13 @@ class OccupancyGrid:
     occupied: np.ndarray  # (rows, cols) bool
     resolution: float  # metres per cell
     origin: np.ndarray  # (2,) float64, world (x, y) of the corner of cell (0, 0)
+    opaque: np.ndarray | None = None  # (rows, cols) bool: the cells that hide a person from the camera (walls and
+    # tall furniture; a camera at 0.78 m sees a person's upper body over a table); None: every occupied cell
+
+    @property
+    def sight_blocked(self) -> np.ndarray:
+        """``(rows, cols)`` bool: the cells that block the camera's view (``opaque``, else ``occupied``)."""
+        return self.occupied if self.opaque is None else self.opaque
 
     @property
     def shape(self) -> tuple[int, int]:

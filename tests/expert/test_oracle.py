@@ -163,10 +163,11 @@ def test_holds_where_it_sees_the_target_at_its_route_end():
     for _ in range(3):
         cmd = ex.act(s)
     assert ex.last_info["mode"] == "end_hold" and cmd[0] == 0.0  # not closing to the 1.2 m follow distance
-    farther = _finished(make_state([1.0, 3.0], 0.0, [3.4, 3.0]), visible_px=100)  # 2.4 m, 1.2x the facing bound
+    farther = _finished(make_state([1.0, 3.0], 0.0, [3.15, 3.0]), visible_px=100)  # 2.15 m, 1.2x the facing bound
     ex.act(farther)
     assert ex.last_info["mode"] == "end_hold"  # holding: it holds on while the pixels show the target
-    assert ex.config.end_max < 2.4 < ex.config.end_keep_max  # a robot not yet holding would not hold there
+    c = ex.config
+    assert c.end_max < 2.15 < min(c.end_keep_max, c.end_hold_reach + c.end_keep_slack)  # not yet holding: no hold
     ex.reset()
     hidden = _finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=10)  # barely in the frame
     ex.act(hidden)
@@ -258,8 +259,9 @@ def test_the_chased_point_is_never_at_the_robots_feet():
 
 
 def test_backing_up_never_drives_towards_the_target():
-    # DT val episode 20: backing up while on its way to an end spot, turned away from the target, the robot drove its
-    # heading's share of the wanted velocity towards the target (0.91 m -> 0.63 m, steps 207-213)
+    # DT val episode 20 (commit 978c4a7): backing up while on its way to an end spot, turned away from the target, the
+    # robot drove its heading's share of the wanted velocity towards the target (0.91 m -> 0.63 m, steps 207-213).
+    # Since backing up may strafe, the check is on the wanted world velocity; DT 2 backs up 51 steps today.
     pytest.importorskip("lerobot_refertrack.sim.env")
     import gymnasium as gym
 
@@ -267,7 +269,7 @@ def test_backing_up_never_drives_towards_the_target():
 
     env = gym.make("gym_evt_track/DT", image_size=128, suite="val", render_mode=None)
     ex = OracleExpert()
-    env.reset(seed=20)
+    env.reset(seed=2)
     backups, done = 0, False
     while not done:
         s = env.unwrapped.sim_state()
@@ -275,9 +277,132 @@ def test_backing_up_never_drives_towards_the_target():
         if ex.last_info["mode"] == "backup":
             backups += 1
             to = (s.target.position - s.robot.position) / max(ex.last_info["distance"], 1e-9)
-            # the wanted forward speed (the smoothing then brakes to it within the acceleration limit)
-            assert ex.last_info["forward"] * (np.cos(s.robot.yaw) * to[0] + np.sin(s.robot.yaw) * to[1]) <= 1e-9
+            # the wanted velocity, in the world (the smoothing then brakes to it within the acceleration limit)
+            c, sn, fwd, lat = np.cos(s.robot.yaw), np.sin(s.robot.yaw), ex.last_info["forward"], ex.last_info["lateral"]
+            assert (c * fwd - sn * lat) * to[0] + (sn * fwd + c * lat) * to[1] <= 1e-9
         _, _, term, trunc, info = env.step(cmd)
         done = term or trunc
     env.close()
     assert backups > 5 and info["sr"] == 1.0
+
+
+def _walking_to(state, end_xy, speed=0.8):
+    """``state`` with its target walking straight to ``end_xy``, its route's end."""
+    here = state.target.position
+    u = (np.asarray(end_xy) - here) / np.hypot(*(np.asarray(end_xy) - here))
+    tgt = replace(
+        state.target, status="walking", velocity=speed * u, max_speed=1.2, remaining_route=np.array([here, end_xy])
+    )
+    return replace(state, humans=(tgt,))
+
+
+def _with_person(state, xy):
+    person = replace(state.target, id=1, is_target=False, position=np.asarray(xy, float), status="paused")
+    return replace(state, humans=(state.target, person))
+
+
+def test_no_pixel_hold_where_the_target_walks_its_last_metres_away():
+    # DT val 5, 43, 81: held while the target walked its last 2 m away, then shown below the facing bound
+    s = _walking_to(_finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=400), [4.7, 3.0])
+    ex = OracleExpert(STILL)
+    ex.act(s)
+    assert ex.last_info["mode"] == "pursue"  # its route ends 3.7 m away: it follows on
+    old = OracleExpert(replace(STILL, end_hold_reach=-1.0))
+    old.act(s)
+    assert old.last_info["mode"] == "end_hold"
+
+
+def test_a_target_shown_small_near_its_route_end_is_pursued_closer():
+    s = _finished(make_state([1.0, 3.0], 0.0, [3.2, 3.0]), visible_px=60)  # 2.2 m, 0.65x the facing bound
+    near = OracleExpert(STILL)
+    near.act(s)
+    fixed = OracleExpert(replace(STILL, end_follow_px=-1.0))
+    fixed.act(s)
+    assert near.last_info["mode"] == fixed.last_info["mode"] == "pursue"
+    gap = lambda ex: float(np.hypot(*(ex.last_info["goal"] - s.target.position)))  # noqa: E731
+    assert gap(fixed) == pytest.approx(fixed.config.end_follow)
+    assert near.config.follow_distance <= gap(near) < gap(fixed) - 0.2
+
+
+def test_near_the_route_end_a_shown_target_is_pursued_without_a_free_straight_line():
+    s = _finished(make_state([1.0, 3.0], 0.0, [2.7, 3.0]), visible_px=200)  # 1.7 m, 2.2x the facing bound
+    no_hold = replace(STILL, end_keep_px=99.0)
+    for cfg, want in ((no_hold, True), (replace(no_hold, end_pursue_near=-9.0), False)):
+        ex = OracleExpert(cfg)
+        ex._straight_free = lambda *a, **k: False  # a wall beside the robot fails the straight-line test
+        ex.act(s)
+        assert (ex.last_info["mode"] == "pursue") is want
+
+
+def test_the_pixels_count_as_in_view_away_from_the_route_end_too():
+    s = make_state([1.0, 3.0], 0.0, [3.0, 3.0], walking=True)
+    occ = s.grid.occupied.copy()
+    occ[31, 26] = True  # a wall's end 0.1 m beside the line, 0.4 m before the target: the thickened walls hide it
+    s = replace(s, grid=replace(s.grid, occupied=occ), detections=_finished(s, visible_px=200).detections)
+    ex = OracleExpert(STILL)
+    assert not ex.in_end_phase(s) and not ex._sees(s, s.robot.position)
+    ex.act(s)
+    assert ex.last_info["mode"] == "pursue"
+    blind = OracleExpert(replace(STILL, pursue_px_anywhere=False))
+    blind.act(s)
+    assert blind.last_info["mode"] != "pursue"
+
+
+def test_once_the_target_has_arrived_the_pixel_pursuit_needs_it_shown():
+    s = _with_person(_finished(make_state([1.0, 3.0], 0.0, [2.45, 3.0]), visible_px=200), [1.7, 3.02])
+    dim = replace(s, detections=_finished(s, visible_px=60).detections)  # 0.65x: above the keep bound of 0.5
+    for cfg, want in ((STILL, False), (replace(STILL, arrived_no_keep=False), True)):
+        ex = OracleExpert(replace(cfg, end_keep_px=99.0, end_holonomic=False))
+        ex.act(s)
+        assert ex.last_info["mode"] == "pursue"
+        ex.act(dim)
+        assert (ex.last_info["mode"] == "pursue") is want
+
+
+def test_near_the_route_end_it_steps_aside_from_a_person_who_hides_the_target():
+    s = _with_person(_finished(make_state([1.0, 3.0], 0.0, [3.0, 3.0]), visible_px=20), [2.0, 3.1])
+    ex = OracleExpert(STILL)
+    cmd = ex.act(s)
+    assert ex.last_info["mode"] == "sidestep" and cmd[1] < -0.05  # the person stands left of the line: to the right
+    ex.act(replace(s, detections=_finished(s, visible_px=120).detections))  # 1.4x: below sidestep_until_px
+    assert ex.last_info["mode"] == "sidestep"
+    diff = OracleExpert(replace(STILL, end_holonomic=False))
+    cmd = diff.act(s)
+    assert diff.last_info["mode"] != "sidestep" and cmd[1] == 0.0
+
+
+def test_backing_up_it_escapes_along_a_free_direction_when_a_wall_is_behind():
+    s = make_state([0.7, 3.0], 0.0, [1.5, 3.0], target_yaw=np.pi, walking=True)  # the border wall 0.6 m behind
+    ex = OracleExpert(STILL)
+    u_away = np.array([-1.0, 0.0])
+    d = ex._escape(s, s.robot.position, u_away)
+    assert abs(d[1]) > 0.4 and d @ u_away > 0  # turned away from the wall, still away from the target
+    assert ex._straight_free(s, s.robot.position, s.robot.position + ex.config.escape_probe * d)
+    cmd = ex.act(s)
+    assert ex.last_info["mode"] == "backup" and cmd[1] != 0.0
+    cmd = OracleExpert(replace(STILL, backup_holonomic=False)).act(s)
+    assert cmd[1] == 0.0
+
+
+def test_a_target_predicted_close_but_standing_far_does_not_stop_the_approach():
+    s = make_state([1.0, 3.0], 0.0, [2.8, 3.0])  # 1.8 m ahead, standing; its route leads through the robot
+    s = replace(s, humans=(replace(s.target, max_speed=1.2, remaining_route=np.array([[2.8, 3.0], [0.5, 3.0]])),))
+    ex = OracleExpert(STILL)
+    ex.act(s)
+    assert ex.last_info["closest_ahead"] < ex.config.backup_distance
+    assert ex.last_info["mode"] != "backup" and ex.last_info["forward"] > 0
+    old = OracleExpert(replace(STILL, backup_hold_within=99.0))
+    old.act(s)
+    assert old.last_info["mode"] == "backup"
+
+
+def test_an_end_spot_sees_past_low_furniture_only_with_its_legs():
+    s = _finished(make_state([1.0, 3.0], 0.0, [3.0, 3.0]), visible_px=0)
+    occ = s.grid.occupied.copy()
+    occ[28:33, 19:21] = True  # a table across the line at x = 2.0
+    opaque = occ.copy()
+    opaque[28:33, 19:21] = False  # too low to hide a person's upper body
+    s = replace(s, grid=replace(s.grid, occupied=occ, opaque=opaque))
+    ex = OracleExpert()
+    p = s.robot.position
+    assert ex._sees(s, p) and not ex._sees(s, p, whole=True)

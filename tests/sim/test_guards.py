@@ -19,16 +19,8 @@ def test_the_central_box_servo_does_not_track(split, max_sr):
     assert res.sr <= max_sr, f"servo SR {res.sr:.0f} on {split}: following became trivial"
 
 
-ORACLE_BELOW_TARGET = pytest.mark.xfail(
-    strict=True,
-    reason="issue 7, open: the oracle of commit 978c4a7 reaches 85% SR on the first 20 val episodes of STT (2, 17 at "
-    "the route end, 10 lost; 93% on all 100) and of DT (0 at the route end, 5 and 7 at the step cap; 83% on all 100; "
-    "commit 93aad60: STT 85%, DT 90%)",
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("split", [pytest.param(s, marks=ORACLE_BELOW_TARGET) for s in ("STT", "DT")])
+@pytest.mark.parametrize("split", ["STT", "DT"])
 def test_the_oracle_tracks(split):
     res, finals = run_baseline("oracle", split, n_episodes=N, image_size=128, progress=False)
     failed = [(f["seed"], f["end_reason"]) for f in finals if not f["sr"]]

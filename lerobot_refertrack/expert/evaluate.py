@@ -1,6 +1,7 @@
 """SR / TR / CR of the oracle expert on the simulator's fixed val suites (the ceiling of the EVT-Bench table).
 
 ``python -m lerobot_refertrack.expert.evaluate --splits STT DT AT --image_size 128 --out outputs/expert_eval``
+(``--set end_holonomic=false backup_holonomic=false`` changes ``OracleConfig`` fields, for an ablation)
 
 Runs every episode of each ``val`` suite through the ``evt_track`` env (the sim's own end-of-episode metrics) and
 aggregates with ``sim.metrics.aggregate``. Per-episode results and end reasons go to ``<out>/<split>.jsonl``; the table
@@ -9,6 +10,7 @@ to ``<out>/table.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections import Counter
@@ -18,6 +20,8 @@ from tqdm import tqdm
 
 from lerobot_refertrack.cli import ArgumentParser
 from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
+
+STRAFE_MPS = 0.01  # a command with |vy| above this counts as a strafing step
 
 
 def evaluate_split(
@@ -42,13 +46,15 @@ def evaluate_split(
             for i in range(n):
                 env.reset(seed=i)
                 expert.reset()
-                done, steps = False, 0
+                done, steps, strafing = False, 0, 0
                 while not done:
-                    _, _, terminated, truncated, info = env.step(expert.act(env.unwrapped.sim_state()))
+                    command = expert.act(env.unwrapped.sim_state())
+                    strafing += int(abs(float(command[1])) > STRAFE_MPS)
+                    _, _, terminated, truncated, info = env.step(command)
                     done = bool(terminated or truncated)
                     steps += 1
                 final = {k: info[k] for k in ("sr", "tr", "cr", "end_reason")}
-                final.update(index=i, steps=steps, final_distance=float(info["distance"]))
+                final.update(index=i, steps=steps, strafing_steps=strafing, final_distance=float(info["distance"]))
                 finals.append(final)
                 if sink:
                     sink.write(json.dumps(final) + "\n")
@@ -63,27 +69,63 @@ def evaluate_split(
     return aggregate(finals), finals
 
 
+def parse_overrides(pairs: list[str]) -> OracleConfig:
+    """``["field=value", ...]`` -> an ``OracleConfig`` with those fields changed (bool, int, float or tuple of
+    floats, as the field's default); a ValueError names an unknown field or a value of the wrong kind."""
+    base = OracleConfig()
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(OracleConfig)}
+    changes: dict = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"expected FIELD=VALUE with a field of OracleConfig, got {pair!r}")
+        default = fields[name]
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false"):
+                    raise ValueError
+                changes[name] = text.lower() == "true"
+            elif isinstance(default, tuple):
+                changes[name] = tuple(float(v) for v in text.split(","))
+            else:
+                changes[name] = type(default)(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r}: expected a {type(default).__name__} like {default!r}") from None
+    return dataclasses.replace(base, **changes)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--splits", nargs="+", default=["STT", "DT", "AT"], choices=("STT", "DT", "AT"))
     p.add_argument("--image_size", type=int, default=128, help="render size (the metrics scale their pixel bounds)")
     p.add_argument("--limit", type=int, default=None, help="at most this many episodes per suite")
     p.add_argument("--out", default="outputs/expert_eval")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="OracleConfig fields to change")
     args = p.parse_args(argv)
     if args.image_size < 64 or (args.limit is not None and args.limit < 1):
         p.error(f"expected --image_size >= 64 and --limit >= 1, got {args.image_size}, {args.limit}")
+    try:
+        config = parse_overrides(args.set)
+    except ValueError as e:
+        p.error(str(e))
     from lerobot_refertrack.sim.metrics import format_table
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results, reasons = {}, {}
+    results, reasons, strafing = {}, {}, {}
     t0 = time.time()
     for split in args.splits:
-        res, finals = evaluate_split(split, args.image_size, args.limit, out)
+        res, finals = evaluate_split(split, args.image_size, args.limit, out, config)
         results[split] = res
         reasons[split] = dict(Counter(f["end_reason"] for f in finals))
-    table = format_table(results, method=f"oracle expert ({args.image_size} px)")
-    text = f"{table}\n\nend reasons: {json.dumps(reasons)}\nwall time: {time.time() - t0:.0f} s\n"
+        share = sum(f["strafing_steps"] for f in finals) / max(sum(f["steps"] for f in finals), 1)
+        strafing[split] = round(100 * share, 1)
+    changed = f", {' '.join(args.set)}" if args.set else ""
+    table = format_table(results, method=f"oracle expert ({args.image_size} px{changed})")
+    text = (
+        f"{table}\n\nend reasons: {json.dumps(reasons)}\n"
+        f"steps with |vy| > {STRAFE_MPS} m/s, %: {json.dumps(strafing)}\nwall time: {time.time() - t0:.0f} s\n"
+    )
     (out / "table.md").write_text(text)
     print(text)
 

@@ -1,15 +1,18 @@
-"""The oracle expert: follows the target from the simulator state alone (no pixels), with differential commands
-``(vx, 0, wz)`` as the paper's expert (``OracleConfig.holonomic`` adds ``vy``).
+"""The oracle expert: follows the target from the simulator state (and the last frame's ground-truth pixel counts),
+with differential commands ``(vx, 0, wz)`` as the paper's expert, plus ``vy`` near the route end and while backing up
+(``end_holonomic``, ``backup_holonomic``; ``OracleConfig.holonomic`` strafes everywhere).
 
 Each step:
 1. near the route end (the target has finished, or has at most ``end_range`` of route left; the episode ends 5-15
    steps after it stops, and succeeds only with the target shown 1-3 m away): where the camera shows the target well
-   within ``end_min``-``end_max``, stand still facing it; else, out of straight reach, go to and hold a spot on rings
-   round the route's end point that sees it past walls and people (the target's width included) and keeps out of
-   its way;
-2. pursuit: with the target within ``pursuit_range``, in view past walls and people (near the route end also: shown
-   in the last frame, ``end_pursue_px``) and a free straight line to it, face it and hold ``follow_distance``
-   (``end_follow`` near the route end) along the line (PD, the target's radial speed as feed-forward);
+   within ``end_min``-``end_max`` and the route ends ``end_near_min``-``end_hold_reach`` away, stand still facing it;
+   else, out of straight reach, go to and hold a spot on rings round the route's end point that sees it past walls,
+   low furniture and people (the target's width included) and keeps out of its way; with a person hiding the target,
+   step aside (``sidestep_*``);
+2. pursuit: with the target within ``pursuit_range``, in view past walls and people or shown in the last frame
+   (``end_pursue_px``), and a free straight line to it (near the route end not needed when nearly there), face it and
+   hold ``follow_distance`` (``end_follow`` near the route end, shorter where it is shown small) along the line (PD,
+   the target's radial speed as feed-forward);
 3. otherwise the shortest path to the target (A* on the grid inflated by the robot radius, distractors as discs,
    unless they close every way or make the path ``people_detour`` longer: people do not block the robot), its goal the
    point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the corner
@@ -17,11 +20,13 @@ Each step:
    sight where the leaning heading is free for ``bias_clear``;
 4. never faster towards the target than the robot can stop from before ``stop_distance``; back up, facing the
    target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining route walked at
-   its top speed (``predict_positions``), at its closing speed and more, never driving along its heading towards it;
+   its top speed (``predict_positions``; not for a target that is not walking at a robot beyond
+   ``backup_hold_within``), at its closing speed and more, along a free escape direction, never towards it;
 5. a wall contact (forward commanded, no motion) backs the robot out for a few steps, a slide along a wall (measured
    speed below the command) turns it before it drives on; acceleration smoothing within the robot's limits.
 
-Sight tests count walls ``view_margin`` thicker than the grid's cells (the rendered door frames hide more).
+Sight tests count walls ``view_margin`` thicker than the grid's cells (the rendered door frames hide more) and only
+the grid's opaque cells (``OccupancyGrid.sight_blocked``: walls and tall furniture).
 
 Usage::
 

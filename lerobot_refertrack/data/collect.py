@@ -63,6 +63,8 @@ class CollectConfig:
     keep: str = "success"  # which episodes go to <output>: "success" (expert data) or "all" (DAgger: every state)
     action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # std of noise on the EXECUTED [vx, vy, wz]; labels
     # stay the expert's (0: the expert drives as it is)
+    start_yaw_offset_deg: tuple[float, float] = (0.0, 0.0)  # variety: the robot starts turned this far (degrees,
+    # either side) from facing the target, so that it is off-centre in the first frames (0, 0: as the val suites)
     policy_path: str | None = None  # DAgger: this checkpoint drives and the oracle labels (refertrack-dagger)
     expert_mix: float = 0.0  # DAgger's beta: the probability that a step executes the expert instead of the policy
     policy_device: str = "cpu"  # torch device of the driving checkpoint
@@ -96,6 +98,9 @@ class CollectConfig:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         if self.keep not in ("success", "all"):
             raise ValueError(f"keep must be 'success' or 'all', got {self.keep!r}")
+        yaw = tuple(self.start_yaw_offset_deg)
+        if len(yaw) != 2 or not 0.0 <= yaw[0] <= yaw[1] < 90.0:
+            raise ValueError(f"start_yaw_offset_deg must be two degrees 0 <= LO <= HI < 90, got {yaw}")
         if len(self.action_noise) != 3 or any(not v >= 0 for v in self.action_noise):
             raise ValueError(f"action_noise must be three std >= 0 for [vx, vy, wz], got {self.action_noise}")
         if not 0.0 <= self.expert_mix <= 1.0:
@@ -136,6 +141,7 @@ def make_runner(config: CollectConfig) -> EpisodeRunner:
         config.oracle,
         config.max_episode_steps,
         driver=make_driver(config),
+        start_yaw_offset_deg=config.start_yaw_offset_deg,
     )
 
 
@@ -362,10 +368,20 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
         default="0,0,0",
         help="std of Gaussian noise on the executed vx,vy,wz (m/s, m/s, rad/s); the labels stay the expert's",
     )
+    add_variety_args(p)
     a = p.parse_args(argv)
     config = config_from_args(p, a, keep_failed=a.keep_failed)
     checked(p, lambda: check_resumable(config))
     return config
+
+
+def add_variety_args(p: argparse.ArgumentParser) -> None:
+    """The collection-variety flags that ``refertrack-collect`` and ``refertrack-dagger`` share."""
+    p.add_argument(
+        "--start_yaw_offset_deg",
+        default="0,0",
+        help="LO,HI: the robot starts turned LO-HI degrees (either side) from facing the target (off-centre starts)",
+    )
 
 
 def parse_triple(parser: argparse.ArgumentParser, flag: str, text: str) -> tuple[float, float, float]:
@@ -387,6 +403,12 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
     except ValueError:
         p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
     noise = parse_triple(p, "--action_noise", a.action_noise)
+    try:
+        yaw = tuple(float(v) for v in a.start_yaw_offset_deg.split(","))
+    except ValueError:
+        yaw = ()
+    if len(yaw) != 2:
+        p.error(f"--start_yaw_offset_deg must be two comma-separated degrees LO,HI, got {a.start_yaw_offset_deg!r}")
     shared = dict(
         output=a.output,
         num_episodes=a.num_episodes,
@@ -401,6 +423,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
         repo_id=a.repo_id,
         overwrite=a.overwrite,
         action_noise=noise,
+        start_yaw_offset_deg=yaw,
     )
     return checked(p, lambda: CollectConfig(**shared, **fields))
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.data.collect import CollectConfig, collect, config_from_args
+from lerobot_refertrack.data.collect import CollectConfig, add_variety_args, collect, config_from_args
 from lerobot_refertrack.data.dataset_io import merge_lerobot_datasets, num_slots_of, read_features
 from lerobot_refertrack.data.episode import NOISE_STREAM, EpisodeJob
 
@@ -104,6 +104,7 @@ def parse_args(argv: list[str] | None) -> tuple[CollectConfig, list[Path]]:
     p.add_argument("--device", default="cpu")
     p.add_argument("--repo_id", default="local/refertrack_dagger")
     p.add_argument("--overwrite", action="store_true")
+    add_variety_args(p)
     p.add_argument("--aggregate", default="", help="comma-separated earlier dataset roots to merge with this round")
     a = p.parse_args(argv)
     if not (Path(a.policy_path) / "config.json").is_file():

@@ -97,8 +97,10 @@ class EpisodeRunner:
         oracle: OracleConfig | None = None,
         max_episode_steps: int | None = None,
         driver: Driver | None = None,
+        start_yaw_offset_deg: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.image_size, self.num_slots, self.max_episode_steps = image_size, num_slots, max_episode_steps
+        self.start_yaw_offset_deg = tuple(float(v) for v in start_yaw_offset_deg)  # off-centre starts (degrees)
         self.driver = driver  # None: the expert's own command is executed
         base = detector or SimDetectorConfig()
         self.detector_config = SimDetectorConfig(
@@ -116,11 +118,17 @@ class EpisodeRunner:
 
             detector = SimDetector(self.detector_config)
             kwargs = {}
-            if self.max_episode_steps is not None:  # the env's own cap (gym.make's max_episode_steps would bypass
-                from lerobot_refertrack.sim.env import SimConfig  # the env's end-of-episode metrics)
+            if self.max_episode_steps is not None or self.start_yaw_offset_deg != (0.0, 0.0):
+                from lerobot_refertrack.sim.env import SimConfig
+                from lerobot_refertrack.sim.episodes import EpisodeConfig
                 from lerobot_refertrack.sim.metrics import MetricConfig
 
-                kwargs["config"] = SimConfig(metrics=MetricConfig(max_steps=self.max_episode_steps))
+                # the env's own cap (gym.make's max_episode_steps would bypass the env's end-of-episode metrics)
+                steps = MetricConfig().max_steps if self.max_episode_steps is None else self.max_episode_steps
+                kwargs["config"] = SimConfig(
+                    metrics=MetricConfig(max_steps=steps),
+                    episode=EpisodeConfig(start_yaw_offset_deg=self.start_yaw_offset_deg),
+                )
             env = gym.make(
                 f"{GYM_NAMESPACE}/{split}",
                 image_size=self.image_size,

@@ -37,6 +37,9 @@ VAL_SEED_BASE = 900_000_000  # val suite seeds start here (per split: + 1_000_00
 SUITE_VERSION = 2  # bump when the generator or the motion changes what a seed produces (2: EVT-Bench walkers)
 
 
+START_YAW_STREAM = 23  # the random stream of the start heading offset, apart from the episode's own
+
+
 @dataclass(frozen=True)
 class EpisodeConfig:
     distractor_probs: tuple[float, ...] = (0.05, 0.05, 0.05, 0.1, 0.1, 0.15, 0.5)  # P(1..7 distractors), DT/AT
@@ -44,6 +47,8 @@ class EpisodeConfig:
     route_goals: tuple[int, int] = (2, 4)  # intermediate goals per route, inclusive
     min_goal_spacing_m: float = 3.0  # consecutive route goals at least this far apart
     start_distance_m: tuple[float, float] = (1.6, 2.6)  # robot behind the target at reset
+    start_yaw_offset_deg: tuple[float, float] = (0.0, 0.0)  # the robot starts turned this far (either side, uniform)
+    # from facing the target: off-centre starts for collection variety (0, 0: facing it, as every val suite)
     crossing_prob: float = 0.5  # DT/AT: a distractor's route crosses the target's route (walks between them)
     crossing_start_m: tuple[float, float] = (2.5, 6.0)  # a crossing route starts this far from its crossing point
     wait_steps: tuple[int, int] = (5, 15)  # steps the target waits after its route before the episode ends
@@ -181,6 +186,18 @@ def _colour(rng: np.random.Generator, pool: tuple) -> tuple[float, float, float]
     return tuple(float(c) for c in pool[int(rng.integers(len(pool)))])
 
 
+def start_yaw_offset(seed: int, bounds_deg: tuple[float, float]) -> float:
+    """The robot's start heading offset (radians) of episode ``seed``: uniform in ``bounds_deg``, either side, from
+    its own random stream (so that (0, 0) leaves every other draw of the episode, and every suite, as it was)."""
+    lo, hi = bounds_deg
+    if not 0.0 <= lo <= hi < 90.0:
+        raise ValueError(f"start_yaw_offset_deg must satisfy 0 <= lo <= hi < 90, got {bounds_deg}")
+    if hi == 0.0:
+        return 0.0
+    rng = np.random.default_rng([int(seed), START_YAW_STREAM])
+    return float(np.deg2rad(rng.uniform(lo, hi)) * rng.choice([-1.0, 1.0]))
+
+
 def sample_episode(
     split: str,
     seed: int,
@@ -217,7 +234,7 @@ def sample_episode(
         if robot_xy is None:
             continue
         to_t = route[0] - robot_xy
-        robot_yaw = float(np.arctan2(to_t[1], to_t[0]))
+        robot_yaw = float(np.arctan2(to_t[1], to_t[0]) + start_yaw_offset(seed, cfg.start_yaw_offset_deg))
         target_attrs = sample_attributes(rng)
         named = () if split == "AT" else choose_named(target_attrs, rng)
         skin, hair, acc = _colour(rng, SKIN_TONES), _colour(rng, HAIR_COLORS), tuple(rng.uniform(0.1, 0.9, 3))

@@ -82,3 +82,18 @@ def test_dagger_rounds_write_every_episode_and_aggregate(tmp_path):
     with pytest.raises(SystemExit) as err:
         dagger.main(["--policy_path", str(tmp_path / "none"), "--output", str(tmp_path / "x")])
     assert err.value.code == 2
+
+
+def test_off_centre_starts_reach_the_env_and_are_validated():
+    from lerobot_refertrack.data.collect import make_runner
+
+    config = parse_args(["--start_yaw_offset_deg", "15,35", "--image_size", "64", "--num_slots", "4"])
+    assert config.start_yaw_offset_deg == (15.0, 35.0)
+    env, _ = make_runner(config)._env("STT")
+    assert env.unwrapped.cfg.episode.start_yaw_offset_deg == (15.0, 35.0)
+    assert env.unwrapped.cfg.metrics.max_steps == 300  # the cap as the env's own
+    env.close()
+    for bad in ("15", "35,15", "0,95"):
+        with pytest.raises(SystemExit) as err:
+            parse_args(["--start_yaw_offset_deg", bad])
+        assert err.value.code == 2

@@ -78,3 +78,21 @@ def test_train_seeds_are_disjoint_from_val():
         E.train_seeds(10, start=E.TRAIN_SEED_LIMIT)
     with pytest.raises(ValueError, match="unknown split"):
         E.sample_episode("XT", 0)
+
+
+@pytest.mark.parametrize("split", ["STT", "DT"])
+def test_an_off_centre_start_turns_only_the_robot(split):
+    from dataclasses import replace
+
+    from lerobot_refertrack.sim.scene import wrap_angle
+
+    base = E.sample_episode(split, 7)
+    turned = E.sample_episode(split, 7, replace(E.EpisodeConfig(), start_yaw_offset_deg=(20.0, 30.0)))
+    facing = np.arctan2(*(base.humans[0].route[0] - base.robot_xy)[::-1])
+    assert abs(wrap_angle(base.robot_yaw - facing)) < 1e-9  # the default (every val suite) faces the target
+    assert 20.0 <= abs(np.degrees(wrap_angle(turned.robot_yaw - facing))) <= 30.0
+    assert np.allclose(turned.robot_xy, base.robot_xy) and len(turned.humans) == len(base.humans)
+    for a, b in zip(turned.humans, base.humans):  # every other draw as it was
+        assert a.attributes == b.attributes and np.allclose(a.route, b.route)
+    with pytest.raises(ValueError, match="start_yaw_offset_deg"):
+        E.start_yaw_offset(7, (30.0, 20.0))

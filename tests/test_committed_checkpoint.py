@@ -53,7 +53,7 @@ def test_reproduces_its_first_readme_episodes(tmp_path, label):
     from lerobot_refertrack.bench import eval as bench_eval
 
     recorded = [json.loads(line) for line in (CKPTS[label] / "eval" / "episodes.jsonl").read_text().splitlines()]
-    want = {e["seed"]: e for e in recorded if e["split"] == "STT"}
+    want = {e["seed"]: e for e in recorded if e["split"] == "STT" and e["method"] == label}
     cfg = bench_eval.EvalConfig(
         methods=[f"{label}={CKPTS[label]}"], splits=["STT"], n_episodes=4, image_size=128, num_slots=8, videos=0,
         out=str(tmp_path / "out"),

@@ -99,6 +99,7 @@ class OracleConfig:
     end_min: float = 1.3  # m: the robot's own position is a good end spot from this far from the end point ...
     end_max: float = 2.0  # ... up to this far (a short person's pixels fall below the facing bound beyond ~2.1 m)
     end_view_halfwidth: float = 0.2  # m: a spot sees the end point and the points this far to either side of it
+    end_spot_whole: bool = True  # an end spot's sight of the route end counts low furniture as hiding (the legs)
     end_route_clearance: float = 0.7  # m: a spot keeps this far from the target's remaining route (not in its way)
     end_hidden_cost: float = 3.0  # m added to a spot's distance when the robot has no line of sight to it
     end_switch: float = 0.5  # m: the chosen spot is kept unless another is this much cheaper
@@ -114,13 +115,13 @@ class OracleConfig:
     stop_distance: float = 1.0  # m: ... this distance (plus the target's speed away)
     block_slip: float = 0.3  # m/s: measured forward speed this far below the last command = slid along a wall ...
     blocked_heading: float = 0.35  # rad: ... then no forward drive until the heading error is below this
-    end_pursue_px: float = 1.0  # x the facing bound: near the route end, the target this visible in the last frame
-    # counts as in view for the pursuit (the grid's sight test with its thicker walls may deny it); < 0: never
-    end_spot_whole: bool = True  # an end spot's sight of the route end counts low furniture as hiding (the legs)
+    end_pursue_px: float = 1.0  # x the facing bound: near the route end (anywhere with pursue_px_anywhere), the
+    # target this visible in the last frame counts as in view for the pursuit (the grid's sight test with its thicker
+    # walls may deny it); < 0: never
+    end_pursue_keep_px: float = 0.5  # x the facing bound: a robot pursuing that way pursues on while it shows this
     arrived_no_keep: bool = True  # once the target has arrived, the pixel pursuit needs end_pursue_px (no keep)
     pursue_px_anywhere: bool = True  # the pixels count as in view for the pursuit away from the route end too (the
     # grid's thicker walls deny the view past a wall's end right beside the robot)
-    end_pursue_keep_px: float = 0.5  # x the facing bound: a robot pursuing that way pursues on while it shows this
     end_near_min: float = 1.3  # m: the pixel hold needs the target's route end at least this far from the robot (a
     # target walking its last metres at the robot would stop too close); 0: no such check
     end_hold_reach: float = 2.0  # m: ... and at most this far (a target walking its last metres away from a robot that
@@ -198,7 +199,7 @@ class OracleExpert:
         self._mode = ""
         self._spot: np.ndarray | None = None  # the end spot chosen near the target's route end
         self._end_hold = False  # the robot held at its end spot last step
-        self._end_pursue = False  # the robot pursued near the route end last step
+        self._end_pursue = False  # the robot pursued last step where the pixels count (the keep bound applies)
         self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
         self._unstick = 0  # steps left of backing out of a wall contact
         self.last_info: dict = {}

@@ -83,7 +83,7 @@ class CollectConfig:
         if len(self.mix) != 3 or any(not w >= 0 for w in self.mix) or not 0 < sum(self.mix) < float("inf"):
             raise ValueError(f"mix must be three non-negative STT:DT:AT weights with a positive sum, got {self.mix}")
         from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
-        from lerobot_refertrack.sim.episodes import TRAIN_SEED_LIMIT
+        from lerobot_refertrack.sim.episodes import TRAIN_SEED_LIMIT, check_start_yaw_offset
 
         if self.image_size < MIN_IMAGE_SIZE:
             raise ValueError(f"image_size must be >= {MIN_IMAGE_SIZE} px, got {self.image_size}")
@@ -98,9 +98,7 @@ class CollectConfig:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         if self.keep not in ("success", "all"):
             raise ValueError(f"keep must be 'success' or 'all', got {self.keep!r}")
-        yaw = tuple(self.start_yaw_offset_deg)
-        if len(yaw) != 2 or not 0.0 <= yaw[0] <= yaw[1] < 90.0:
-            raise ValueError(f"start_yaw_offset_deg must be two degrees 0 <= LO <= HI < 90, got {yaw}")
+        check_start_yaw_offset(self.start_yaw_offset_deg)
         if len(self.action_noise) != 3 or any(not v >= 0 for v in self.action_noise):
             raise ValueError(f"action_noise must be three std >= 0 for [vx, vy, wz], got {self.action_noise}")
         if not 0.0 <= self.expert_mix <= 1.0:
@@ -384,14 +382,16 @@ def add_variety_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def parse_triple(parser: argparse.ArgumentParser, flag: str, text: str) -> tuple[float, float, float]:
-    """``"0.1,0,0.2"`` -> three floats, or the parser's one-line error (exit 2) naming ``flag``."""
+def parse_numbers(parser: argparse.ArgumentParser, flag: str, text: str, names: str) -> tuple[float, ...]:
+    """``"0.1,0,0.2"`` -> one float per comma-separated name of ``names`` (``"vx,vy,wz"``), or the parser's one-line
+    error (exit 2) naming ``flag``."""
+    count = len(names.split(","))
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
-    if len(values) != 3:
-        parser.error(f"{flag} must be three comma-separated numbers for vx,vy,wz, got {text!r}")
+    if len(values) != count:
+        parser.error(f"{flag} must be {count} comma-separated numbers for {names}, got {text!r}")
     return values
 
 
@@ -402,13 +402,8 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
         mix = tuple(float(w) for w in a.mix.split(":"))
     except ValueError:
         p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
-    noise = parse_triple(p, "--action_noise", a.action_noise)
-    try:
-        yaw = tuple(float(v) for v in a.start_yaw_offset_deg.split(","))
-    except ValueError:
-        yaw = ()
-    if len(yaw) != 2:
-        p.error(f"--start_yaw_offset_deg must be two comma-separated degrees LO,HI, got {a.start_yaw_offset_deg!r}")
+    noise = parse_numbers(p, "--action_noise", a.action_noise, "vx,vy,wz")
+    yaw = parse_numbers(p, "--start_yaw_offset_deg", a.start_yaw_offset_deg, "LO,HI degrees")
     shared = dict(
         output=a.output,
         num_episodes=a.num_episodes,

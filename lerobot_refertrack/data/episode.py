@@ -117,25 +117,23 @@ class EpisodeRunner:
             from lerobot_refertrack.sim import GYM_NAMESPACE
 
             detector = SimDetector(self.detector_config)
-            kwargs = {}
-            if self.max_episode_steps is not None or self.start_yaw_offset_deg != (0.0, 0.0):
-                from lerobot_refertrack.sim.env import SimConfig
-                from lerobot_refertrack.sim.episodes import EpisodeConfig
-                from lerobot_refertrack.sim.metrics import MetricConfig
+            from lerobot_refertrack.sim.env import SimConfig
+            from lerobot_refertrack.sim.episodes import EpisodeConfig
+            from lerobot_refertrack.sim.metrics import MetricConfig
 
-                # the env's own cap (gym.make's max_episode_steps would bypass the env's end-of-episode metrics)
-                steps = MetricConfig().max_steps if self.max_episode_steps is None else self.max_episode_steps
-                kwargs["config"] = SimConfig(
-                    metrics=MetricConfig(max_steps=steps),
-                    episode=EpisodeConfig(start_yaw_offset_deg=self.start_yaw_offset_deg),
-                )
+            # the env's own cap (gym.make's max_episode_steps would bypass the env's end-of-episode metrics)
+            steps = MetricConfig().max_steps if self.max_episode_steps is None else self.max_episode_steps
+            config = SimConfig(
+                metrics=MetricConfig(max_steps=steps),
+                episode=EpisodeConfig(start_yaw_offset_deg=self.start_yaw_offset_deg),
+            )
             env = gym.make(
                 f"{GYM_NAMESPACE}/{split}",
                 image_size=self.image_size,
                 num_slots=self.num_slots,
                 detector=detector,
                 render_mode=None,
-                **kwargs,
+                config=config,
             )
             self._envs[split] = (env, detector)
         return self._envs[split]

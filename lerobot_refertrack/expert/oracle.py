@@ -535,7 +535,8 @@ class OracleExpert:
             follow = c.end_follow
             if 0 < shown < c.end_follow_px:
                 follow = float(np.clip(dist * math.sqrt(shown / c.end_follow_px), c.follow_distance, c.end_follow))
-        shown_ok = (end_phase or c.pursue_px_anywhere) and c.end_pursue_px >= 0 and shown >= pursue_px
+        px_sight = end_phase or c.pursue_px_anywhere  # the pixels count as sight for the pursuit here
+        shown_ok = px_sight and c.end_pursue_px >= 0 and shown >= pursue_px
         shown_near = end_phase and shown_ok
         pursuit_ok = (
             dist <= c.pursuit_range
@@ -605,7 +606,7 @@ class OracleExpert:
             mode = "sidestep"
             v_world = v_world - float(v_world @ side) * side + c.sidestep_speed * side
         self._mode = mode
-        self._end_pursue = (end_phase or c.pursue_px_anywhere) and mode == "pursue"
+        self._end_pursue = px_sight and mode == "pursue"
         # Never faster towards the target than the robot can stop from before stop_distance (braking at stop_decel),
         # plus the target's own speed away: a path that passes the target is driven, not rammed.
         u_to = -u_away
@@ -621,7 +622,8 @@ class OracleExpert:
         backup = min(dist, closest) < c.backup_distance and (back > 0 or dist <= c.backup_hold_within)
         if backup:
             mode = "backup"
-            away = self._escape(state, p, u_away) if c.backup_holonomic and can_strafe else u_away
+            strafe = c.backup_holonomic and can_strafe
+            away = self._escape(state, p, u_away) if strafe else u_away
             v_away = float(v_world @ away)
             if v_away < back:
                 v_world = v_world + (back - v_away) * away
@@ -629,7 +631,7 @@ class OracleExpert:
             if v_to > 0:  # on a turned escape direction the rest of the wanted velocity may close in: not now
                 v_world = v_world - v_to * u_to
             self._prev_lin_err = None
-            holonomic = holonomic or (c.backup_holonomic and can_strafe)
+            holonomic = holonomic or strafe
 
         # A wall slid along (measured forward speed below the last command): the next commands start from the
         # measured velocity, and the robot turns before it drives forward again.

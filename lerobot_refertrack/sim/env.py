@@ -62,7 +62,8 @@ class SimConfig:
     # episodes, 63 -> 72 on all 100).
     max_vx: float = 3.75  # m/s forward speed limit (EVT-Bench: 0.375 m per step)
     min_vx: float = -3.75  # m/s backward speed limit (EVT-Bench: backward as fast as forward)
-    max_vy: float = 0.5  # m/s lateral speed limit (either side; EVT-Bench: 0.25 m sideways; the oracle uses none)
+    max_vy: float = 0.5  # m/s lateral speed limit (either side; EVT-Bench: 0.25 m sideways per step; the oracle
+    # strafes only near the route end and while backing up)
     max_wz: float = 1.57  # rad/s yaw-rate limit (either side; EVT-Bench: 0.157 rad per step)
     # Ours, on purpose: an acceleration limit (EVT-Bench has none), so that a policy's velocity is that of a base with
     # mass; 10 m/s^2 reaches EVT-Bench's 3.75 m/s in 4 steps (oracle SR on the first 20 DT val episodes at 2.5 m/s:

@@ -186,12 +186,18 @@ def _colour(rng: np.random.Generator, pool: tuple) -> tuple[float, float, float]
     return tuple(float(c) for c in pool[int(rng.integers(len(pool)))])
 
 
+def check_start_yaw_offset(bounds_deg: tuple[float, float]) -> None:
+    """A ValueError unless ``bounds_deg`` is two degrees ``0 <= lo <= hi < 90``."""
+    b = tuple(bounds_deg)
+    if len(b) != 2 or not 0.0 <= b[0] <= b[1] < 90.0:
+        raise ValueError(f"start_yaw_offset_deg must be two degrees 0 <= lo <= hi < 90, got {b}")
+
+
 def start_yaw_offset(seed: int, bounds_deg: tuple[float, float]) -> float:
     """The robot's start heading offset (radians) of episode ``seed``: uniform in ``bounds_deg``, either side, from
     its own random stream (so that (0, 0) leaves every other draw of the episode, and every suite, as it was)."""
+    check_start_yaw_offset(bounds_deg)
     lo, hi = bounds_deg
-    if not 0.0 <= lo <= hi < 90.0:
-        raise ValueError(f"start_yaw_offset_deg must satisfy 0 <= lo <= hi < 90, got {bounds_deg}")
     if hi == 0.0:
         return 0.0
     rng = np.random.default_rng([int(seed), START_YAW_STREAM])

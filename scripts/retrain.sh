@@ -19,6 +19,7 @@ NUM_SLOTS=${NUM_SLOTS:-8}
 WORKERS=${WORKERS:-2}
 NAV_EPISODES=${NAV_EPISODES:-100}     # expert episodes attempted (successful ones are kept)
 NOISE=${NOISE:-0.2,0.05,0.4}           # std of the noise on the executed expert vx,vy,wz (labels stay the expert's)
+START_YAW=${START_YAW:-0,25}          # degrees LO,HI: collection and DAgger starts turned this far from the target
 QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
 QA_PER_NAV=${QA_PER_NAV:-2.0}         # Refer-QA frames per navigation frame in the mix
 STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model
@@ -49,7 +50,8 @@ train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
 
 mkdir -p "$R"
 run "$BIN/refertrack-collect" --output "$R/nav" --num_episodes "$NAV_EPISODES" --image_size "$IMAGE_SIZE" \
-    --num_slots "$NUM_SLOTS" --workers "$WORKERS" --action_noise "$NOISE" "${cap[@]}"
+    --num_slots "$NUM_SLOTS" --workers "$WORKERS" --action_noise "$NOISE" --start_yaw_offset_deg "$START_YAW" \
+    "${cap[@]}"
 run "$BIN/refertrack-referqa" --output "$R/qa" --num_images "$QA_IMAGES" --image_size "$IMAGE_SIZE" --num_slots "$NUM_SLOTS"
 run "$BIN/refertrack-mix" --nav "$R/nav" --qa "$R/qa" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
 train 0 "$R/mix0" "$STEPS"
@@ -58,7 +60,8 @@ nav="$R/nav"
 for r in $(seq 1 "$DAGGER_ROUNDS"); do
   run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
       --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \
-      --num_slots "$NUM_SLOTS" --expert_mix "$(beta "$r")" --workers "$WORKERS" --aggregate "$nav" "${cap[@]}"
+      --num_slots "$NUM_SLOTS" --expert_mix "$(beta "$r")" --workers "$WORKERS" --aggregate "$nav" \
+      --start_yaw_offset_deg "$START_YAW" "${cap[@]}"
   nav="$R/dagger${r}_agg"
   run "$BIN/refertrack-mix" --nav "$nav" --qa "$R/qa" --output "$R/mix$r" --qa_per_nav "$QA_PER_NAV"
   init=""; [ "$ROUND_INIT" = last ] && init="$(ckpt $((r - 1)))"

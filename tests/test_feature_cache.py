@@ -77,7 +77,7 @@ def test_identical_loss_on_the_same_batch(setup):
     live = make_refertrack_pre_post_processors(cfg)[0](_batch(src, cfg, indices))
     cached = make_refertrack_pre_post_processors(cached_cfg)[0](_batch(out, cfg, indices))
     assert schema.IMAGE_KEY not in cached and "observation.features.fine" in cached
-    assert cached["observation.features.coarse"].shape[:3] == (len(indices), H - 1, cfg.coarse_grid**2)
+    assert cached["observation.features.coarse"].shape[:3] == (len(indices), H, cfg.coarse_grid**2)
     loss_live, logs_live = policy.forward(live)
     loss_cached, logs_cached = policy.forward(cached)
     assert loss_live.item() == loss_cached.item()

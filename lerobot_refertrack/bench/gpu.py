@@ -110,7 +110,7 @@ def train_batch(policy, b: int, gc: GpuBenchConfig, cached: bool, gen: torch.Gen
     c = policy.vision.encoder.out_dim
     if cached:
         batch[CACHED_FINE_KEY] = torch.randn(b, cfg.fine_grid**2, c, generator=gen)
-        batch[CACHED_COARSE_KEY] = torch.randn(b, h - 1, cfg.coarse_grid**2, c, generator=gen)
+        batch[CACHED_COARSE_KEY] = torch.randn(b, h, cfg.coarse_grid**2, c, generator=gen)
     else:
         batch[schema.IMAGE_KEY] = torch.rand(b, h, 3, s, s, generator=gen)
     return {key: v.to(gc.device) for key, v in batch.items()}

@@ -27,7 +27,7 @@ from lerobot_refertrack.policy.configuration_refertrack import FEATURE_ROW_KEY, 
 FINE_FILE, COARSE_FILE, META_FILE = "fine.npy", "coarse.npy", "meta.json"
 FEATURES_DIR = "features"  # inside the cache dataset's root
 CACHED_FINE_KEY = "observation.features.fine"  # (B, f, C): the current frame (same names as modeling's)
-CACHED_COARSE_KEY = "observation.features.coarse"  # (B, H-1, c, C): the history frames
+CACHED_COARSE_KEY = "observation.features.coarse"  # (B, H, c, C): the window's frames, the current one last
 
 
 def cache_fingerprint(config: RefertrackConfig) -> dict[str, Any]:
@@ -63,8 +63,9 @@ def read_meta(features_dir: Path) -> dict[str, Any]:
 @dataclass
 @ProcessorStepRegistry.register(name="refertrack_feature_cache_processor")
 class FeatureCacheProcessorStep(ObservationProcessorStep):
-    """Training on a cache dataset: ``observation.feature_row`` (B, H) -> the cached fine (B, f, C) and coarse
-    (B, H-1, c, C) features. Without the row key (live frames, inference) it passes the observation through."""
+    """Training on a cache dataset: ``observation.feature_row`` (B, H) -> the cached fine (B, f, C) features of the
+    current frame and the coarse (B, H, c, C) ones of the whole window. Without the row key (live frames, inference)
+    it passes the observation through."""
 
     features_dir: str = ""  # the cache's features/ folder
     fingerprint: dict | None = None  # cache_fingerprint() of the policy config; checked against meta.json
@@ -107,8 +108,8 @@ class FeatureCacheProcessorStep(ObservationProcessorStep):
             raise ValueError(f"{FEATURE_ROW_KEY} has rows outside the cache's [0, {n}): {rows.min()}..{rows.max()}")
         r = rows.cpu().numpy()
         obs[CACHED_FINE_KEY] = torch.from_numpy(np.ascontiguousarray(self._fine[r[:, -1]]))  # (B, f, C)
-        hist = np.ascontiguousarray(self._coarse[r[:, :-1].reshape(-1)])  # (B*(H-1), c, C)
-        obs[CACHED_COARSE_KEY] = torch.from_numpy(hist).view(r.shape[0], r.shape[1] - 1, *hist.shape[1:])
+        window = np.ascontiguousarray(self._coarse[r.reshape(-1)])  # (B*H, c, C)
+        obs[CACHED_COARSE_KEY] = torch.from_numpy(window).view(*r.shape, *window.shape[1:])
         return obs
 
     def get_config(self) -> dict[str, Any]:

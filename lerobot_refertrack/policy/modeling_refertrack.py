@@ -585,24 +585,31 @@ class RefertrackPolicy(PreTrainedPolicy):
         dev = cat_all.device
         ids, ids_mask = self._instruction(batch, b)
 
+        is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
+        if schema.SAMPLE_IS_QA_KEY in batch:
+            is_qa = self._last(batch[schema.SAMPLE_IS_QA_KEY], 1).view(b) > 0.5
+
+        # A Refer-QA row's window shows one still image, so its history tokens are its current frame's coarse
+        # tokens: its history frames are not encoded at all (most of a tiny training step is encoding history).
         cur_fine = None
         if CACHED_FINE_KEY in batch:  # a refertrack-cache-features dataset: no frames, pooled features
-            cur_fine, hist_coarse = self._cached_tokens(batch, b, t)
+            cur_fine, window_coarse = self._cached_tokens(batch, b, t)  # (B, f, D), (B, T, c, D)
+            hist_coarse = window_coarse[:, :-1].clone()
+            hist_coarse[is_qa] = window_coarse[is_qa, -1:].expand(-1, t - 1, -1, -1)
             cur_fmap, image_hw = None, (cfg.image_size, cfg.image_size)
         else:
             images = self._window(batch, schema.IMAGE_KEY, 3).float()  # (B, T, 3, h, w)
             check_finite(images, schema.IMAGE_KEY)
             image_hw = tuple(images.shape[-2:])
             cur_fmap = self.vision.encode(images[:, -1])  # (B, C, g, g)
-            # History frames: with history_encoder_grad off (tiny), the encoder learns from the current frame only,
-            # which cuts most of its backward cost; the projector still learns from every frame. Same forward.
-            with torch.set_grad_enabled(torch.is_grad_enabled() and cfg.history_encoder_grad):
-                hist_fmap = self.vision.encode(images[:, :-1].flatten(0, 1))  # (B*(T-1), C, g, g)
-            hist_coarse = self.vision.coarse_tokens(hist_fmap).view(b, t - 1, -1, self.d_model)  # (B, T-1, c, D)
-
-        is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
-        if schema.SAMPLE_IS_QA_KEY in batch:
-            is_qa = self._last(batch[schema.SAMPLE_IS_QA_KEY], 1).view(b) > 0.5
+            hist_coarse = self.vision.coarse_tokens(cur_fmap).unsqueeze(1).repeat(1, t - 1, 1, 1)  # (B, T-1, c, D)
+            nav = ~is_qa
+            if nav.any() and t > 1:
+                # History frames: with history_encoder_grad off (tiny), the encoder learns from the current frame
+                # only, which cuts most of its backward cost; the projector still learns from every frame.
+                with torch.set_grad_enabled(torch.is_grad_enabled() and cfg.history_encoder_grad):
+                    hist_fmap = self.vision.encode(images[nav, :-1].flatten(0, 1))  # (Bn*(T-1), C, g, g)
+                hist_coarse[nav] = self.vision.coarse_tokens(hist_fmap).view(-1, t - 1, *hist_coarse.shape[2:])
 
         # history target boxes from the labels; padded frames (before the episode start) are "not seen", and so is
         # the whole history of a Refer-QA row (its "episode" is questions about one still image, not a track)
@@ -662,17 +669,17 @@ class RefertrackPolicy(PreTrainedPolicy):
         return result
 
     def _cached_tokens(self, batch: dict, b: int, t: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The feature cache's pooled features -> projected fine (B, f, D) and history coarse (B, T-1, c, D)."""
+        """The feature cache's pooled features -> projected fine (B, f, D) and the window's coarse (B, T, c, D)."""
         cfg = self.config
         fine = batch[CACHED_FINE_KEY].float()
         coarse = batch[CACHED_COARSE_KEY].float()
         f, c = cfg.fine_grid**2, cfg.coarse_grid**2
         if cfg.catalog_appearance != "none":
             raise ValueError("cached features carry no feature grid for RoI pooling: set catalog_appearance='none'")
-        if fine.dim() != 3 or fine.shape[:2] != (b, f) or coarse.shape[:3] != (b, t - 1, c):
+        if fine.dim() != 3 or fine.shape[:2] != (b, f) or coarse.shape[:3] != (b, t, c):
             raise ValueError(
                 f"cached features must be {CACHED_FINE_KEY} (B={b}, {f}, C) and {CACHED_COARSE_KEY} "
-                f"(B={b}, H-1={t - 1}, {c}, C), got {tuple(fine.shape)} and {tuple(coarse.shape)}"
+                f"(B={b}, H={t}, {c}, C), got {tuple(fine.shape)} and {tuple(coarse.shape)}"
             )
         check_finite(fine, CACHED_FINE_KEY)
         check_finite(coarse, CACHED_COARSE_KEY)

@@ -69,6 +69,4 @@ def test_qa_row_equals_a_still_window_encoded_frame_by_frame():
     out_still, frames = _run(policy, still)
     assert frames == B * H
     torch.testing.assert_close(out_qa["waypoints"][QA_ROW], out_still["waypoints"][QA_ROW], rtol=1e-4, atol=1e-5)
-    torch.testing.assert_close(
-        out_qa["refer_logits"][QA_ROW], out_still["refer_logits"][QA_ROW], rtol=1e-4, atol=1e-5
-    )
+    torch.testing.assert_close(out_qa["refer_logits"][QA_ROW], out_still["refer_logits"][QA_ROW], rtol=1e-4, atol=1e-5)

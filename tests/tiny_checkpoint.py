@@ -16,10 +16,11 @@ sys.path.insert(0, str(Path(__file__).parent / "policy"))
 from refertrack_testlib import tiny_config  # noqa: E402
 
 
-def write_tiny_checkpoint(path: Path, num_slots: int = 4, image_size: int = 64, seed: int = 0) -> Path:
-    """Writes a randomly initialised tiny policy (``num_slots`` rows, ``image_size`` px frames) to ``path``."""
+def write_tiny_checkpoint(path: Path, num_slots: int = 4, image_size: int = 64, seed: int = 0, **overrides) -> Path:
+    """Writes a randomly initialised tiny policy (``num_slots`` rows, ``image_size`` px frames, config
+    ``overrides``) to ``path``."""
     torch.manual_seed(seed)
-    cfg = tiny_config(num_slots=num_slots, image_size=image_size, max_instruction_tokens=32)
+    cfg = tiny_config(num_slots=num_slots, image_size=image_size, max_instruction_tokens=32, **overrides)
     cfg.input_features[schema.IMAGE_KEY] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size))
     policy = RefertrackPolicy(cfg).eval()
     pre, post = make_refertrack_pre_post_processors(cfg)

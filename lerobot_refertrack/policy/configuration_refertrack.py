@@ -287,6 +287,10 @@ class RefertrackConfig(PreTrainedConfig):
     answer_box: bool | None = (
         None  # the referred row's box reaches the answer token (P_bbox + RoI) and the planner (an MLP) [paper: False]
     )
+    # the measured-velocity components that state_input reads (schema.STATE_NAMES); the others reach P_state as 0.
+    # Without "x.vel" the forward speed must come from the frames and boxes: a policy that reads its own forward
+    # speed learns to keep it (the labels' strongest predictor offline), and then cannot brake (README, issue 9).
+    state_input_axes: tuple[str, ...] = schema.STATE_NAMES
 
     # --- loss ---
     waypoint_loss_weight: float = 10.0  # alpha in alpha*MSE(waypoints) + CE(refer) + CE(text)
@@ -374,6 +378,13 @@ class RefertrackConfig(PreTrainedConfig):
             ("tiny_dino_family", DINO_FAMILIES),
         ):
             self._choice(name, allowed)
+        self.state_input_axes = tuple(self.state_input_axes)
+        unknown = [a for a in self.state_input_axes if a not in schema.STATE_NAMES]
+        if unknown or not self.state_input_axes:
+            raise ValueError(
+                f"state_input_axes must be a non-empty subset of {list(schema.STATE_NAMES)}, got "
+                f"{list(self.state_input_axes)}"
+            )
         self.set_tvbi_boxes(self.tvbi_boxes)
         self._check_waypoint_steps()
         check_detector_spec(self.detector, "detector")

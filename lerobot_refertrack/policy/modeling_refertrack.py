@@ -441,7 +441,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         if x.shape[1] != 3:
             raise ValueError(f"{schema.STATE_KEY} must hold 3 values [vx, vy, wz] per sample, got {x.shape[1]}")
         check_finite(x, schema.STATE_KEY)
-        return self.p_state(x)
+        read = torch.tensor([n in self.config.state_input_axes for n in schema.STATE_NAMES], device=device)  # (3,)
+        return self.p_state(x * read)
 
     @staticmethod
     def _add_to_last(embeds: torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:

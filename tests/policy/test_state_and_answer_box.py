@@ -42,6 +42,19 @@ def test_state_input_reads_the_current_measured_velocity():
     torch.testing.assert_close(_waypoints(off, batch), _waypoints(off, moved))
 
 
+def test_state_input_axes_reads_only_the_named_components():
+    policy, batch = _policy(state_input=True, state_input_axes=("y.vel", "omega.vel")), _batch()
+    fast = {**batch, schema.STATE_KEY: batch[schema.STATE_KEY].clone()}
+    fast[schema.STATE_KEY][:, -1, 0] += 1.0  # forward speed: not read
+    torch.testing.assert_close(_waypoints(policy, batch), _waypoints(policy, fast))
+    turning = {**batch, schema.STATE_KEY: batch[schema.STATE_KEY].clone()}
+    turning[schema.STATE_KEY][:, -1, 2] += 1.0  # yaw rate: read
+    assert not torch.allclose(_waypoints(policy, batch), _waypoints(policy, turning))
+    for bad in ((), ("x.vel", "speed")):
+        with pytest.raises(ValueError, match="state_input_axes must be a non-empty subset"):
+            tiny_config(state_input_axes=bad)
+
+
 def test_answer_box_carries_the_referred_rows_box():
     """The answer token = the slot word + P_bbox(that row's box) + its RoI token; <NO_EXIST> carries P_bbox(0)."""
     policy = _policy(answer_box=True)

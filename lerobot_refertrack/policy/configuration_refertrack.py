@@ -378,7 +378,12 @@ class RefertrackConfig(PreTrainedConfig):
             ("tiny_dino_family", DINO_FAMILIES),
         ):
             self._choice(name, allowed)
-        self.state_input_axes = tuple(self.state_input_axes)
+        axes = self.state_input_axes
+        if axes and all(isinstance(a, str) and len(a) == 1 for a in axes):
+            axes = "".join(axes)  # draccus decodes a CLI override of a loaded config, "[y.vel,omega.vel]", by letter
+        if isinstance(axes, str):
+            axes = [a.strip(" '\"") for a in axes.strip(" []()").split(",")]
+        self.state_input_axes = tuple(axes)
         unknown = [a for a in self.state_input_axes if a not in schema.STATE_NAMES]
         if unknown or not self.state_input_axes:
             raise ValueError(

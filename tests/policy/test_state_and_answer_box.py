@@ -4,6 +4,7 @@ own input, and a missing state is a clear error."""
 
 import pytest
 import torch
+from lerobot.configs import PreTrainedConfig
 from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch
 
 from lerobot_refertrack import schema
@@ -53,6 +54,18 @@ def test_state_input_axes_reads_only_the_named_components():
     for bad in ((), ("x.vel", "speed")):
         with pytest.raises(ValueError, match="state_input_axes must be a non-empty subset"):
             tiny_config(state_input_axes=bad)
+
+
+def test_state_input_axes_from_the_command_line_of_a_saved_config(tmp_path):
+    """lerobot-train --policy.path=<ckpt> --policy.state_input_axes=[y.vel,omega.vel]: draccus hands the override of a
+    loaded config over letter by letter; it still means the two names."""
+    tiny_config(state_input=True).save_pretrained(tmp_path)
+    for text in ("[y.vel,omega.vel]", "y.vel,omega.vel"):
+        cfg = PreTrainedConfig.from_pretrained(tmp_path, cli_overrides=[f"--state_input_axes={text}"])
+        assert cfg.state_input_axes == ("y.vel", "omega.vel")
+    with pytest.raises(Exception) as err:  # draccus's ParsingError, caused by our ValueError
+        PreTrainedConfig.from_pretrained(tmp_path, cli_overrides=["--state_input_axes=[x.vel,speed]"])
+    assert "state_input_axes must be a non-empty subset" in str(err.value.__cause__)
 
 
 def test_answer_box_carries_the_referred_rows_box():

@@ -219,6 +219,7 @@ def _probe_batch(pc: ProbeConfig, gen: torch.Generator, n: int) -> dict:
         schema.TARGET_BOX_KEY: torch.zeros(n, 2, 4),
         schema.TARGET_ATTRS_KEY: two(attrs),
         schema.ACTION_KEY: torch.zeros(n, 8, 3),
+        schema.STATE_KEY: torch.zeros(n, 2, 3),  # a still robot (read by the tiny preset's state_input)
         schema.TASK_KEY: tasks,
     }
 

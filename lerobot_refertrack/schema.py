@@ -80,6 +80,14 @@ class _Reshapable(Protocol):
     def reshape(self, *shape: int) -> Any: ...
 
 
+def check_state_names(names, field: str) -> tuple[str, ...]:
+    """``names`` as a tuple, or a ValueError naming ``field`` unless it is a non-empty subset of ``STATE_NAMES``."""
+    names = tuple(names)
+    if not names or any(n not in STATE_NAMES for n in names):
+        raise ValueError(f"{field} must be a non-empty subset of {list(STATE_NAMES)}, got {list(names)}")
+    return names
+
+
 def catalog_box_names(num_slots: int) -> list[str]:
     """The names of the flat catalog's ``4K`` floats: ``slot0.x1, slot0.y1, ..., slotK-1.y2``."""
     return [f"{name}.{c}" for name in slot_names(num_slots) for c in BOX_NAMES]

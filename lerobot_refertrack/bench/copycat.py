@@ -36,9 +36,7 @@ class CopycatConfig:
     def __post_init__(self) -> None:
         if self.offset == 0 or not np.isfinite(self.offset):
             raise ValueError(f"offset must be a finite non-zero number, got {self.offset}")
-        bad = [a for a in self.axes if a not in schema.STATE_NAMES]
-        if bad or not self.axes:
-            raise ValueError(f"axes must be a non-empty subset of {list(schema.STATE_NAMES)}, got {list(self.axes)}")
+        self.axes = schema.check_state_names(self.axes, "axes")
         if not self.episodes or self.max_steps < 1:
             raise ValueError(f"need at least one episode and max_steps >= 1, got {self.episodes}, {self.max_steps}")
 

@@ -383,13 +383,7 @@ class RefertrackConfig(PreTrainedConfig):
             axes = "".join(axes)  # draccus decodes a CLI override of a loaded config, "[y.vel,omega.vel]", by letter
         if isinstance(axes, str):
             axes = [a.strip(" '\"") for a in axes.strip(" []()").split(",")]
-        self.state_input_axes = tuple(axes)
-        unknown = [a for a in self.state_input_axes if a not in schema.STATE_NAMES]
-        if unknown or not self.state_input_axes:
-            raise ValueError(
-                f"state_input_axes must be a non-empty subset of {list(schema.STATE_NAMES)}, got "
-                f"{list(self.state_input_axes)}"
-            )
+        self.state_input_axes = schema.check_state_names(axes, "state_input_axes")
         self.set_tvbi_boxes(self.tvbi_boxes)
         self._check_waypoint_steps()
         check_detector_spec(self.detector, "detector")

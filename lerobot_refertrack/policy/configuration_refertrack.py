@@ -299,6 +299,12 @@ class RefertrackConfig(PreTrainedConfig):
     # "sum_axes": squared errors summed over (x, y, theta), averaged over valid waypoints: the paper's and the
     # reference code's L_nav. "mean": also averaged over the 3 axes (a third of it; this repo's loss before issue 11).
     waypoint_loss_reduction: str = "sum_axes"
+    # keyframe focus against copying (ours; Wen et al. 2021, "Keyframe-Focused Visual Imitation Learning"): a nav
+    # sample's waypoint error is weighted by 1 + keyframe_weight * e, e = the RMS pose distance (m, rad) between its
+    # label waypoints and those of holding the measured velocity (observation.state), weights renormalised to mean 1
+    # over the batch's nav samples. The frames where the expert changes speed (braking, turning, starting) weigh more
+    # than the cruise frames that copying the last velocity already fits. 0 = off (the paper's plain MSE).
+    keyframe_weight: float = 0.0
 
     # --- new token embeddings (only when the LLM comes from a pretrained base; a checkpoint has them trained) ---
     # "mean": rows of the added tokens (<ped_k>, <NO_EXIST>, ...) = the mean of the base vocabulary's rows plus
@@ -403,6 +409,8 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(
                 f"cnn_channels and cnn_strides must have the same length, got {self.cnn_channels} / {self.cnn_strides}"
             )
+        if self.keyframe_weight < 0:
+            raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
         if self.aux_attribute_loss_weight < 0:
             raise ValueError(f"aux_attribute_loss_weight must be >= 0, got {self.aux_attribute_loss_weight}")
         if self.aux_attribute_loss_weight > 0 and self.catalog_appearance != "roi":

@@ -33,6 +33,7 @@ from lerobot_refertrack.policy.memory import StreamMemory, pad_with_earliest_box
 from lerobot_refertrack.policy.planner import (
     PlannerHead,
     first_command,
+    keyframe_weights,
     waypoint_targets,
     waypoint_valid,
     waypoints_to_commands,
@@ -430,9 +431,16 @@ class RefertrackPolicy(PreTrainedPolicy):
         """(B, D) P_state of the current frame's measured velocity (``state_input``), else None."""
         if not self.config.state_input:
             return None
+        x = self._measured_velocity(batch, b, device, "state_input=True")  # (B, 3)
+        read = torch.tensor([n in self.config.state_input_axes for n in schema.STATE_NAMES], device=device)  # (3,)
+        return self.p_state(x * read)
+
+    @staticmethod
+    def _measured_velocity(batch: dict[str, torch.Tensor], b: int, device: torch.device, needs: str) -> torch.Tensor:
+        """(B, 3) the current frame's measured body velocity [vx, vy, wz]; ``needs`` names the switch that reads it."""
         if schema.STATE_KEY not in batch:
             raise ValueError(
-                f"state_input=True needs {schema.STATE_KEY!r} (the measured body velocity [vx, vy, wz]) in the batch, "
+                f"{needs} needs {schema.STATE_KEY!r} (the measured body velocity [vx, vy, wz]) in the batch, "
                 f"got keys {sorted(batch)}"
             )
         x = batch[schema.STATE_KEY].float().to(device)
@@ -441,8 +449,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         if x.shape[1] != 3:
             raise ValueError(f"{schema.STATE_KEY} must hold 3 values [vx, vy, wz] per sample, got {x.shape[1]}")
         check_finite(x, schema.STATE_KEY)
-        read = torch.tensor([n in self.config.state_input_axes for n in schema.STATE_NAMES], device=device)  # (3,)
-        return self.p_state(x * read)
+        return x
 
     @staticmethod
     def _add_to_last(embeds: torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
@@ -501,8 +508,13 @@ class RefertrackPolicy(PreTrainedPolicy):
         cmd_pad = batch.get("action_is_pad", torch.zeros(actions.shape[:2], dtype=torch.bool, device=dev))
         valid_wp = waypoint_valid(cmd_pad, cfg.waypoint_steps)  # (B, M)
         w = (valid_wp & nav.unsqueeze(1)).float().unsqueeze(-1)  # (B, M, 1)
+        if cfg.keyframe_weight > 0:
+            vel = self._measured_velocity(batch, nav.shape[0], dev, f"keyframe_weight={cfg.keyframe_weight}")
+            kw = keyframe_weights(target_wp, vel, w[..., 0] > 0, cfg.dt, cfg.waypoint_steps, cfg.keyframe_weight)
+            w = w * kw.view(-1, 1, 1)  # (B, M, 1); the denominator below stays the count of valid waypoints
         axes = 1 if cfg.waypoint_loss_reduction == "sum_axes" else 3  # paper: summed over (x, y, theta)
-        mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (w.sum() * axes).clamp(min=1)
+        n_wp = (valid_wp & nav.unsqueeze(1)).sum()
+        mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (n_wp * axes).clamp(min=1)
         loss = loss + cfg.waypoint_loss_weight * mse
         logs["loss_waypoint"] = mse.item()
 

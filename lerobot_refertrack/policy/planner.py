@@ -46,6 +46,28 @@ def waypoint_valid(command_is_pad: torch.Tensor, steps: tuple[int, ...]) -> torc
     return ok[:, list(steps)]
 
 
+def keyframe_weights(
+    target_wp: torch.Tensor,  # (B, M, 3) label waypoints
+    velocity: torch.Tensor,  # (B, 3) measured body velocity [vx, vy, wz] at the current frame
+    valid: torch.Tensor,  # (B, M) bool, the waypoints that count
+    dt: float,
+    steps: tuple[int, ...],
+    gain: float,
+) -> torch.Tensor:
+    """(B,) sample weights 1 + gain * e, renormalised to mean 1 over the samples with a valid waypoint.
+
+    e is the RMS pose distance (m and rad, summed over x, y, theta) between the label waypoints and the ones that
+    holding ``velocity`` for the horizon gives: what a policy that copies its measured velocity gets wrong.
+    """
+    held = velocity.unsqueeze(1).expand(-1, steps[-1], -1)  # (B, N, 3) the velocity, held
+    dev = ((target_wp - waypoint_targets(held, dt, steps)) ** 2).sum(-1)  # (B, M)
+    v = valid.float()
+    e = ((dev * v).sum(1) / v.sum(1).clamp(min=1)).sqrt()  # (B,)
+    w = 1.0 + gain * e
+    counted = v.sum(1) > 0  # (B,)
+    return w / (w * counted).sum().div(counted.sum().clamp(min=1)).clamp(min=1e-6)
+
+
 def waypoints_to_commands(waypoints: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None) -> torch.Tensor:
     """Inverse of ``waypoint_targets``: (..., M, 3) waypoints -> (..., steps[-1], 3) commands.
 

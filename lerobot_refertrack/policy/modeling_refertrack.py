@@ -653,13 +653,6 @@ class RefertrackPolicy(PreTrainedPolicy):
             hist_boxes,
             cur_fine=cur_fine,
         )
-        result = {"is_qa": is_qa, "roi": roi}
-        state = self._state(batch, b, dev)
-        if not cfg.use_refer_cot:
-            hidden, _ = self._llm(self._add_to_last(embeds, state), mask, self._positions(mask))
-            result["waypoints"] = self.planner(hidden[:, -1])
-            return result
-
         slot_label = self._last(batch[schema.TARGET_SLOT_KEY], 1).view(b).long()  # (B,)
         if ((slot_label < 0) | (slot_label > cfg.num_slots)).any():
             raise ValueError(f"{schema.TARGET_SLOT_KEY} must be in [0, K={cfg.num_slots}], got {slot_label.tolist()}")
@@ -670,6 +663,14 @@ class RefertrackPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"{schema.TARGET_SLOT_KEY} points at an invalid (padding) catalog row: {slot_label[bad].tolist()}"
             )
+        # the label also without Refer-CoT: the attribute loss reads the target's RoI row
+        result = {"is_qa": is_qa, "roi": roi, "slot_label": slot_label}
+        state = self._state(batch, b, dev)
+        if not cfg.use_refer_cot:
+            hidden, _ = self._llm(self._add_to_last(embeds, state), mask, self._positions(mask))
+            result["waypoints"] = self.planner(hidden[:, -1])
+            return result
+
         box = self._chosen(cat_all[:, -1] * valid_all[:, -1].unsqueeze(-1), slot_label)  # (B, 4)
         full = torch.cat([embeds, self._answer(slot_label, box, roi, state)], dim=1)  # (B, L+3, D)
         full_mask = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -678,7 +679,6 @@ class RefertrackPolicy(PreTrainedPolicy):
         result["refer_logits"] = self._refer_logits(hidden[:, lp - 1], hidden[:, :lp], valid_all[:, -1])
         result["waypoints"] = self._plan(hidden[:, -1], box)  # (B, M, 3)
         result["h_answer"] = hidden[:, lp - 1 : lp + 1]  # states predicting [<ped_k>, </reasoning_refer>]
-        result["slot_label"] = slot_label
         return result
 
     def _cached_tokens(self, batch: dict, b: int, t: int) -> tuple[torch.Tensor, torch.Tensor]:

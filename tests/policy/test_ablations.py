@@ -150,3 +150,19 @@ def test_history_encoder_grad_changes_only_the_backward():
         outs[flag], grads[flag] = loss.detach(), [c.requires_grad for c in calls]
     assert torch.allclose(outs[True], outs[False])
     assert grads[True] == [True, True] and grads[False] == [True, False]
+
+
+def test_the_attribute_loss_trains_without_refer_cot():
+    """The no-Refer-CoT ablation of the tiny preset keeps its RoI attribute loss: it reads the target's row from the
+    slot label, which the batch carries with or without the slot token (a KeyError before)."""
+    batch = _batch()
+    gen = torch.Generator().manual_seed(0)
+    attrs = [torch.randint(0, n, (B, H, 1), generator=gen) for n in schema.ATTRIBUTE_CARDINALITY]
+    batch[schema.TARGET_ATTRS_KEY] = torch.cat(attrs, dim=-1)  # (B, H, A)
+    batch[schema.TARGET_SLOT_KEY][:, -1, 0] = 0  # the target is row 0 of the current frame
+    batch[schema.CATALOG_VALID_KEY][:, -1, 0] = 1
+    policy = _policy(use_refer_cot=False, catalog_appearance="roi", aux_attribute_loss_weight=1.0)
+    loss, logs = policy.forward(batch)
+    assert "loss_refer" not in logs and logs["loss_attr"] > 0
+    loss.backward()
+    assert policy.attr_head.weight.grad.abs().sum() > 0

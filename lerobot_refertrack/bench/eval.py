@@ -151,13 +151,14 @@ class EpisodeLog:
     referred_target: int = 0  # steps whose referred row is the target
     referred_distractor: int = 0  # steps whose referred row is another person
     referred_none: int = 0  # steps referring to <NO_EXIST>, a false positive or nothing
+    none_target_shown: int = 0  # of those, steps where a catalog row was the target (a declined referral)
     distractor_run: int = 0  # the current run of distractor steps
     max_distractor_run: int = 0
     first_following_step: int | None = None  # 1-based step of the first following step
     done: bool = False  # the episode ended: later transitions of its sub-env are frozen replays
     frames: list = field(default_factory=list)  # drawn frames, for the video episodes only
 
-    def refer(self, who: str) -> None:
+    def refer(self, who: str, target_shown: bool) -> None:
         self.steps += 1
         if who == "target":
             self.referred_target += 1
@@ -165,6 +166,7 @@ class EpisodeLog:
             self.referred_distractor += 1
         else:
             self.referred_none += 1
+            self.none_target_shown += int(target_shown)
         self.distractor_run = self.distractor_run + 1 if who == "distractor" else 0
         self.max_distractor_run = max(self.max_distractor_run, self.distractor_run)
 
@@ -205,11 +207,13 @@ class Recorder:
             one = {k: v[i] for k, v in obs.items() if k != "pixels"}
             boxes, valid, _ = catalog_of(one)
             slot = slots[i]
+            state = vec.envs[i].unwrapped.sim_state()
             if slot is None or slot >= len(valid) or valid[slot] <= 0:
                 who = "none"
+                shown = any(slot_identity(boxes[k], state) == "target" for k in np.flatnonzero(valid > 0))
             else:
-                who = slot_identity(boxes[slot], vec.envs[i].unwrapped.sim_state())
-            log.refer(who)
+                who, shown = slot_identity(boxes[slot], state), True
+            log.refer(who, shown)
             if log.seed in self.video_seeds:
                 from lerobot_refertrack.perception.draw import draw_catalog
 
@@ -327,6 +331,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "referred_target": log.referred_target,
             "referred_distractor": log.referred_distractor,
             "referred_none": log.referred_none,
+            "none_target_shown": log.none_target_shown,
             "max_distractor_run": log.max_distractor_run,
             "first_following_step": log.first_following_step,
         }

@@ -28,9 +28,10 @@ def test_standard_error_and_episode_log():
     assert bench_eval.sr_standard_error(BenchResult(50.0, 0, 0, 100)) == pytest.approx(5.0)
     assert bench_eval.sr_standard_error(BenchResult(100.0, 0, 0, 7)) == 0.0
     log = bench_eval.EpisodeLog(seed=0, instruction="x")
-    for who in ["target", "distractor", "distractor", "none", "distractor", "distractor", "distractor"]:
-        log.refer(who)
-    assert (log.referred_target, log.referred_distractor, log.referred_none) == (1, 5, 1)
+    for who in ["target", "distractor", "distractor", "none", "distractor", "distractor", "distractor", "none"]:
+        log.refer(who, target_shown=who != "target")  # shown on every step but the first
+    assert (log.referred_target, log.referred_distractor, log.referred_none) == (1, 5, 2)
+    assert log.none_target_shown == 2  # the two <NO_EXIST> steps with the target in the catalog
     assert log.max_distractor_run == 3
 
 
@@ -83,6 +84,9 @@ def test_one_short_run_of_every_kind_of_method(tmp_path):
         assert (r["failure"] is None) == (r["sr"] > 0)
     zero = [r for r in lines if r["method"] == "zero"]
     assert all(r["referred_none"] == r["steps"] for r in zero)  # refers to no one
+    # ... while the target stands in its catalog (it starts in view), and a declined step is a "none" step
+    assert sum(r["none_target_shown"] for r in zero) > 0
+    assert all(0 <= r["none_target_shown"] <= r["referred_none"] for r in lines)
     oracle = [r for r in lines if r["method"] == "oracle"]
     assert sum(r["referred_target"] for r in oracle) >= 0.5 * sum(r["steps"] for r in oracle)
     assert len({r["instruction"] for r in lines if r["seed"] == 0}) == 1  # every method hears the same words

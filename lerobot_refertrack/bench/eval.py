@@ -4,6 +4,8 @@ Methods are checkpoints (a saved refertrack policy directory, optionally ``label
 (``zero``, ``servo``, ``ibvs``, ``oracle``: ``lerobot_refertrack.baselines``). A checkpoint spelled ``path@gtbox``
 (``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes": the env exposes the target's catalog
 box and the policy feeds it back as TVBI instead of the row it referred to (``RefertrackConfig.tvbi_boxes``).
+``path@command_horizon=4`` and ``path@fallback_stop=false`` set those evaluation-only config fields of the loaded
+checkpoint (``EVAL_SWITCHES``); suffixes combine (``path@gtbox@command_horizon=4``).
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
 own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
 against the ground-truth boxes of the frame). One output folder receives:
@@ -40,6 +42,8 @@ from lerobot_refertrack.sim.evaluate import run_callable
 from lerobot_refertrack.sim.metrics import BenchResult, aggregate
 
 GTBOX_SUFFIX = "@gtbox"  # path@gtbox: the checkpoint with tvbi_boxes="ground_truth"
+# path@name=value: evaluation-only fields of RefertrackConfig a loaded checkpoint may have changed, and their parsers
+EVAL_SWITCHES = {"command_horizon": int, "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()]}
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost")
 
@@ -107,17 +111,37 @@ def split_gtbox(spec: str) -> tuple[str, str]:
     return spec, "referred"
 
 
-def parse_method_spec(spec: str) -> tuple[str, str, str]:
-    """(label, baseline name or checkpoint path, tvbi_boxes). An unlabelled ``path@gtbox`` is named after the folder
-    with ``_gtbox`` appended, so it sits beside the plain checkpoint in one table."""
-    base, tvbi_boxes = split_gtbox(spec)
+def split_switches(spec: str) -> tuple[str, dict]:
+    """``"tiny=path@command_horizon=4"`` -> (``"tiny=path"``, {command_horizon: 4}); ``@gtbox`` is left in place."""
+    head, *parts = spec.strip().split("@")
+    kept, switches = [], {}
+    for part in parts:
+        if "=" not in part:
+            kept.append(part)
+            continue
+        key, _, value = part.partition("=")
+        if key not in EVAL_SWITCHES:
+            raise ValueError(f"method {spec!r}: unknown switch {key!r}; known: {', '.join(EVAL_SWITCHES)}, gtbox")
+        try:
+            switches[key] = EVAL_SWITCHES[key](value)
+        except (KeyError, ValueError) as err:
+            raise ValueError(f"method {spec!r}: bad value {value!r} for {key}") from err
+    return "@".join([head, *kept]), switches
+
+
+def parse_method_spec(spec: str) -> tuple[str, str, str, dict]:
+    """(label, baseline name or checkpoint path, tvbi_boxes, evaluation switches). An unlabelled ``path@gtbox`` is
+    named after the folder with ``_gtbox`` appended (``_command_horizon4`` and so on for switches), so it sits beside
+    the plain checkpoint in one table."""
+    base, switches = split_switches(spec)
+    base, tvbi_boxes = split_gtbox(base)
     name, target = parse_method(base)
-    if tvbi_boxes == "ground_truth":
-        if target in BASELINES:
-            raise ValueError(f"method {spec!r}: {GTBOX_SUFFIX} is for checkpoints (TVBI), not the baseline {target!r}")
-        if "=" not in base:
-            name += "_gtbox"
-    return name, target, tvbi_boxes
+    if target in BASELINES and (tvbi_boxes == "ground_truth" or switches):
+        raise ValueError(f"method {spec!r}: @ suffixes are for checkpoints, not the baseline {target!r}")
+    if "=" not in base:
+        name += "_gtbox" if tvbi_boxes == "ground_truth" else ""
+        name += "".join(f"_{k}{str(v).lower()}" for k, v in switches.items())
+    return name, target, tvbi_boxes, switches
 
 
 def failure_kind(final: dict, ever_followed: bool, max_distractor_run: int, switch_steps: int) -> str | None:
@@ -273,11 +297,17 @@ class BaselineMethod:
 class PolicyMethod:
     """A saved refertrack policy, batched over the sub-envs (``rollout.PolicyRunner``)."""
 
-    def __init__(self, name: str, path: str, device: str, tvbi_boxes: str = "referred") -> None:
+    def __init__(
+        self, name: str, path: str, device: str, tvbi_boxes: str = "referred", switches: dict | None = None
+    ) -> None:
         from lerobot_refertrack.rollout import PolicyRunner
 
         self.name, self.path, self.tvbi_boxes = name, path, tvbi_boxes
         self.runner = PolicyRunner(path, device, tvbi_boxes)
+        cfg = self.runner.policy.config
+        for key, value in (switches or {}).items():  # evaluation-only fields: no weight depends on them
+            setattr(cfg, key, value)
+        cfg.check_command_horizon()
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
         self.runner.reset()
@@ -288,8 +318,10 @@ class PolicyMethod:
 
 
 def make_method(spec: str, device: str):
-    name, target, tvbi_boxes = parse_method_spec(spec)
-    return BaselineMethod(name, target) if target in BASELINES else PolicyMethod(name, target, device, tvbi_boxes)
+    name, target, tvbi_boxes, switches = parse_method_spec(spec)
+    if target in BASELINES:
+        return BaselineMethod(name, target)
+    return PolicyMethod(name, target, device, tvbi_boxes, switches)
 
 
 def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:

@@ -240,6 +240,10 @@ class RefertrackConfig(PreTrainedConfig):
     # boxes"; needs the env's expose_target_box). It still refers and acts as usual. Evaluation only.
     tvbi_boxes: str = "referred"
     fallback_stop: bool = True  # command zero velocity when the answer is <NO_EXIST>
+    # select_action's command: the plan's mean velocity to the waypoint at this step, pose / (step * dt) (ours; a
+    # waypoint step). 1 = the paper's step-1 waypoint / dt. Evaluation only: training and the checkpoint's weights
+    # do not depend on it.
+    command_horizon: int = 1
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -441,6 +445,15 @@ class RefertrackConfig(PreTrainedConfig):
         if steps[0] < 0 or any(b <= a for a, b in zip(steps, steps[1:])) or 1 not in steps:
             raise ValueError(f"waypoint_steps must be increasing, >= 0 and contain 1 (the command sent), got {steps}")
         self.waypoint_steps = steps
+        self.check_command_horizon()
+
+    def check_command_horizon(self) -> None:
+        """``command_horizon`` is a waypoint step >= 1; also after an evaluation override of a loaded config."""
+        if self.command_horizon not in self.waypoint_steps or self.command_horizon < 1:
+            raise ValueError(
+                f"command_horizon must be one of the waypoint steps >= 1 {[s for s in self.waypoint_steps if s >= 1]}, "
+                f"got {self.command_horizon}"
+            )
 
     @property
     def num_commands(self) -> int:

@@ -708,9 +708,12 @@ class RefertrackPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
-        """One streaming step for B envs: the (B, 3) base velocity [vx, vy, wz], the waypoint at step 1 / dt."""
+        """One streaming step for B envs: the (B, 3) base velocity [vx, vy, wz], the waypoint at step
+        ``command_horizon`` / (its time); 1 = the paper's step-1 waypoint / dt."""
         waypoints, stop = self._step(batch)
-        return first_command(waypoints, self.config.dt, self.config.waypoint_steps).masked_fill(stop[:, None], 0.0)
+        cfg = self.config
+        cmd = first_command(waypoints, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (B, 3)
+        return cmd.masked_fill(stop[:, None], 0.0)
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast(self.slot_vocab_ids.device):

@@ -91,10 +91,15 @@ def waypoints_to_commands(waypoints: torch.Tensor, dt: float, steps: tuple[int, 
     return torch.repeat_interleave(cmds, gaps.to(waypoints.device), dim=-2)  # (..., steps[-1], 3)
 
 
-def first_command(waypoints: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None) -> torch.Tensor:
-    """(..., M, 3) -> (..., 3): the velocity command of the first step, the waypoint at step 1 divided by dt."""
-    j = 0 if steps is None else list(steps).index(1)
-    return waypoints[..., j, :] / dt
+def first_command(
+    waypoints: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None, horizon: int = 1
+) -> torch.Tensor:
+    """(..., M, 3) -> (..., 3): the velocity command, the waypoint at step ``horizon`` divided by ``horizon * dt``.
+
+    ``horizon=1`` is the paper's first-step command; a longer one is the plan's mean velocity over that many steps
+    (the chord, so a turning plan's forward speed is slightly under its arc speed)."""
+    j = horizon - 1 if steps is None else list(steps).index(horizon)
+    return waypoints[..., j, :] / (horizon * dt)
 
 
 class PlannerHead(nn.Module):

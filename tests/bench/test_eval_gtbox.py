@@ -23,14 +23,35 @@ def ckpt(tmp_path_factory):
 def test_method_spelling(ckpt):
     assert bench_eval.split_gtbox(f"t={ckpt}@gtbox") == (f"t={ckpt}", "ground_truth")
     assert bench_eval.split_gtbox("ibvs") == ("ibvs", "referred")
-    assert bench_eval.parse_method_spec(f"t={ckpt}@gtbox") == ("t", str(ckpt), "ground_truth")
-    assert bench_eval.parse_method_spec(f"{ckpt}@gtbox") == ("ckpt_gtbox", str(ckpt), "ground_truth")
-    assert bench_eval.parse_method_spec(str(ckpt)) == ("ckpt", str(ckpt), "referred")
-    with pytest.raises(ValueError, match="@gtbox is for checkpoints"):
+    assert bench_eval.parse_method_spec(f"t={ckpt}@gtbox") == ("t", str(ckpt), "ground_truth", {})
+    assert bench_eval.parse_method_spec(f"{ckpt}@gtbox") == ("ckpt_gtbox", str(ckpt), "ground_truth", {})
+    assert bench_eval.parse_method_spec(str(ckpt)) == ("ckpt", str(ckpt), "referred", {})
+    with pytest.raises(ValueError, match="@ suffixes are for checkpoints"):
         bench_eval.parse_method_spec("ibvs@gtbox")
     with pytest.raises(SystemExit) as err:
         bench_eval.parse_args(["--methods", "oracle@gtbox"])
     assert err.value.code == 2
+
+
+def test_evaluation_switches_of_a_loaded_checkpoint(ckpt):
+    spec = f"{ckpt}@gtbox@command_horizon=4@fallback_stop=false"
+    name, path, tvbi, switches = bench_eval.parse_method_spec(spec)
+    assert (name, path, tvbi) == ("ckpt_gtbox_command_horizon4_fallback_stopfalse", str(ckpt), "ground_truth")
+    assert switches == {"command_horizon": 4, "fallback_stop": False}
+    method = bench_eval.make_method(f"h4={ckpt}@command_horizon=4@fallback_stop=false", "cpu")
+    cfg = method.runner.policy.config
+    assert (method.name, cfg.command_horizon, cfg.fallback_stop) == ("h4", 4, False)
+    assert bench_eval.make_method(str(ckpt), "cpu").runner.policy.config.command_horizon == 1
+    for bad, msg in (
+        (f"{ckpt}@speed=2", "unknown switch 'speed'"),
+        (f"{ckpt}@fallback_stop=maybe", "bad value 'maybe' for fallback_stop"),
+        (f"{ckpt}@command_horizon=four", "bad value 'four' for command_horizon"),
+        ("zero@command_horizon=2", "@ suffixes are for checkpoints"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            bench_eval.parse_method_spec(bad)
+    with pytest.raises(ValueError, match="command_horizon must be one of the waypoint steps"):
+        bench_eval.make_method(f"{ckpt}@command_horizon=99", "cpu")
 
 
 def test_refertrack_eval_refuses_bad_combinations(capsys):

@@ -5,7 +5,13 @@ import math
 import pytest
 import torch
 
-from lerobot_refertrack.policy.planner import PlannerHead, first_command, integrate_commands, waypoints_to_commands
+from lerobot_refertrack.policy.planner import (
+    PlannerHead,
+    first_command,
+    integrate_commands,
+    waypoint_targets,
+    waypoints_to_commands,
+)
 
 
 def test_straight_line_and_turn():
@@ -43,3 +49,22 @@ def test_head_bounded_per_axis():
     out = head(torch.randn(3, 16))
     assert out.shape == (3, 4, 3)
     assert torch.allclose(out[..., 0], torch.full((3, 4), 2.0)) and torch.allclose(out[..., 2], torch.full((3, 4), 0.5))
+
+
+def test_a_longer_command_horizon_is_the_plans_mean_velocity():
+    cmds = torch.tensor([[[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])  # braking (1, 4, 3)
+    wp = waypoint_targets(cmds, 0.1)  # (1, 4, 3)
+    torch.testing.assert_close(first_command(wp, 0.1), cmds[:, 0])  # horizon 1: the first command
+    torch.testing.assert_close(
+        first_command(wp, 0.1, horizon=4), torch.tensor([[1.5 / 4, 0.0, 0.0]])
+    )  # 0.15 m in 0.4 s
+    torch.testing.assert_close(first_command(wp, 0.1, (1, 2, 4, 8), horizon=4), wp[:, 2] / 0.4)  # by step, not index
+
+
+def test_command_horizon_must_be_a_waypoint_step():
+    from refertrack_testlib import tiny_config
+
+    assert tiny_config(num_waypoints=4, command_horizon=4).command_horizon == 4
+    for bad in (0, 5):
+        with pytest.raises(ValueError, match="command_horizon must be one of the waypoint steps"):
+            tiny_config(num_waypoints=4, command_horizon=bad)

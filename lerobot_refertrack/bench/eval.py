@@ -43,7 +43,11 @@ from lerobot_refertrack.sim.metrics import BenchResult, aggregate
 
 GTBOX_SUFFIX = "@gtbox"  # path@gtbox: the checkpoint with tvbi_boxes="ground_truth"
 # path@name=value: evaluation-only fields of RefertrackConfig a loaded checkpoint may have changed, and their parsers
-EVAL_SWITCHES = {"command_horizon": int, "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()]}
+EVAL_SWITCHES = {
+    "command_horizon": int,
+    "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()],
+    "fallback_turn_rate": float,
+}
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost")
 

@@ -244,6 +244,10 @@ class RefertrackConfig(PreTrainedConfig):
     # waypoint step). 1 = the paper's step-1 waypoint / dt. Evaluation only: training and the checkpoint's weights
     # do not depend on it.
     command_horizon: int = 1
+    # rad/s (ours; evaluation and deployment only): with fallback_stop, a <NO_EXIST> answer turns the robot in place
+    # at this rate towards the side of the frame where it last referred to someone, instead of standing still (a
+    # classical tracker's search); never referred yet: it stands still. 0 = the paper's stop.
+    fallback_turn_rate: float = 0.0
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -413,6 +417,8 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(
                 f"cnn_channels and cnn_strides must have the same length, got {self.cnn_channels} / {self.cnn_strides}"
             )
+        if self.fallback_turn_rate < 0:
+            raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
         if self.aux_attribute_loss_weight < 0:

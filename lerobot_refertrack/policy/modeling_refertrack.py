@@ -234,6 +234,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         )  # (K+1,) vocabulary ids of the K slot tokens (<ped_0..K-1> or <obj_1..K>), <NO_EXIST>
         self._apply_stage()
         self.memory = StreamMemory(config.history_len - 1, keep_frames=config.recompute_history)
+        self.last_seen_cx: torch.Tensor | None = None  # (B,) centre x in [0, 1] of the last referred box, NaN: none
         self.last_output: dict[str, torch.Tensor] = {}
 
     # ------------------------------------------------------------------ precision, saving, loading
@@ -299,6 +300,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         """New episode: clear the streaming memory (history tokens and the referred-box FIFO)."""
         self.memory.reset()
         self.last_output = {}
+        self.last_seen_cx = None
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -713,7 +715,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         waypoints, stop = self._step(batch)
         cfg = self.config
         cmd = first_command(waypoints, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (B, 3)
-        return cmd.masked_fill(stop[:, None], 0.0)
+        cmd = cmd.masked_fill(stop[:, None], 0.0)
+        if cfg.fallback_turn_rate > 0:  # search: turn in place towards the side the target was last seen on
+            side = torch.sign(0.5 - self.last_seen_cx).nan_to_num(0.0)  # (B,) +1 left (wz > 0), 0 never seen
+            cmd[:, 2] = torch.where(stop, cfg.fallback_turn_rate * side, cmd[:, 2])
+        return cmd
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast(self.slot_vocab_ids.device):
@@ -789,6 +795,10 @@ class RefertrackPolicy(PreTrainedPolicy):
         else:
             fifo_box = box  # (B, 4) the referred row, zeros for <NO_EXIST>
         self.memory.push(coarse_now, fifo_box, images)
+        seen_cx = torch.where(slot < k, 0.5 * (box[:, 0] + box[:, 2]), torch.full_like(box[:, 0], float("nan")))
+        if self.last_seen_cx is None or self.last_seen_cx.shape != seen_cx.shape:
+            self.last_seen_cx = torch.full_like(seen_cx, float("nan"))
+        self.last_seen_cx = torch.where(slot < k, seen_cx, self.last_seen_cx)  # (B,)
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
         if schema.CATALOG_TRACK_ID_KEY in batch:  # the tracker id of the chosen person, -1 for <NO_EXIST>
             tid = batch[schema.CATALOG_TRACK_ID_KEY].to(dev).long().view(b, -1)

@@ -4,8 +4,9 @@ Methods are checkpoints (a saved refertrack policy directory, optionally ``label
 (``zero``, ``servo``, ``ibvs``, ``oracle``: ``lerobot_refertrack.baselines``). A checkpoint spelled ``path@gtbox``
 (``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes": the env exposes the target's catalog
 box and the policy feeds it back as TVBI instead of the row it referred to (``RefertrackConfig.tvbi_boxes``).
-``path@command_horizon=4`` and ``path@fallback_stop=false`` set those evaluation-only config fields of the loaded
-checkpoint (``EVAL_SWITCHES``); suffixes combine (``path@gtbox@command_horizon=4``).
+``path@command_horizon=4``, ``path@fallback_stop=false`` and ``path@fallback_turn_rate=1.0`` set those
+evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``); suffixes combine
+(``path@gtbox@command_horizon=4``).
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
 own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
 against the ground-truth boxes of the frame). One output folder receives:
@@ -311,7 +312,7 @@ class PolicyMethod:
         cfg = self.runner.policy.config
         for key, value in (switches or {}).items():  # evaluation-only fields: no weight depends on them
             setattr(cfg, key, value)
-        cfg.check_command_horizon()
+        cfg.check_evaluation_fields()
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
         self.runner.reset()

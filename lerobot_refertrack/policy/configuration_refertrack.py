@@ -417,8 +417,6 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(
                 f"cnn_channels and cnn_strides must have the same length, got {self.cnn_channels} / {self.cnn_strides}"
             )
-        if self.fallback_turn_rate < 0:
-            raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
         if self.aux_attribute_loss_weight < 0:
@@ -451,15 +449,18 @@ class RefertrackConfig(PreTrainedConfig):
         if steps[0] < 0 or any(b <= a for a, b in zip(steps, steps[1:])) or 1 not in steps:
             raise ValueError(f"waypoint_steps must be increasing, >= 0 and contain 1 (the command sent), got {steps}")
         self.waypoint_steps = steps
-        self.check_command_horizon()
+        self.check_evaluation_fields()
 
-    def check_command_horizon(self) -> None:
-        """``command_horizon`` is a waypoint step >= 1; also after an evaluation override of a loaded config."""
+    def check_evaluation_fields(self) -> None:
+        """The fields an evaluation may set on a loaded config (``refertrack-bench eval``'s ``@name=value``): checked
+        here at construction and again after such an override."""
         if self.command_horizon not in self.waypoint_steps or self.command_horizon < 1:
             raise ValueError(
                 f"command_horizon must be one of the waypoint steps >= 1 {[s for s in self.waypoint_steps if s >= 1]}, "
                 f"got {self.command_horizon}"
             )
+        if self.fallback_turn_rate < 0:
+            raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
 
     @property
     def num_commands(self) -> int:

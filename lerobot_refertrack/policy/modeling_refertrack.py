@@ -509,14 +509,14 @@ class RefertrackPolicy(PreTrainedPolicy):
         target_wp = waypoint_targets(actions, cfg.dt, cfg.waypoint_steps)  # (B, M, 3)
         cmd_pad = batch.get("action_is_pad", torch.zeros(actions.shape[:2], dtype=torch.bool, device=dev))
         valid_wp = waypoint_valid(cmd_pad, cfg.waypoint_steps)  # (B, M)
-        w = (valid_wp & nav.unsqueeze(1)).float().unsqueeze(-1)  # (B, M, 1)
+        counted = valid_wp & nav.unsqueeze(1)  # (B, M) the waypoints of the loss
+        w = counted.float().unsqueeze(-1)  # (B, M, 1)
         if cfg.keyframe_weight > 0:
             vel = self._measured_velocity(batch, nav.shape[0], dev, f"keyframe_weight={cfg.keyframe_weight}")
-            kw = keyframe_weights(target_wp, vel, w[..., 0] > 0, cfg.dt, cfg.waypoint_steps, cfg.keyframe_weight)
+            kw = keyframe_weights(target_wp, vel, counted, cfg.dt, cfg.waypoint_steps, cfg.keyframe_weight)
             w = w * kw.view(-1, 1, 1)  # (B, M, 1); the denominator below stays the count of valid waypoints
         axes = 1 if cfg.waypoint_loss_reduction == "sum_axes" else 3  # paper: summed over (x, y, theta)
-        n_wp = (valid_wp & nav.unsqueeze(1)).sum()
-        mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (n_wp * axes).clamp(min=1)
+        mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (counted.sum() * axes).clamp(min=1)
         loss = loss + cfg.waypoint_loss_weight * mse
         logs["loss_waypoint"] = mse.item()
 
@@ -795,10 +795,10 @@ class RefertrackPolicy(PreTrainedPolicy):
         else:
             fifo_box = box  # (B, 4) the referred row, zeros for <NO_EXIST>
         self.memory.push(coarse_now, fifo_box, images)
-        seen_cx = torch.where(slot < k, 0.5 * (box[:, 0] + box[:, 2]), torch.full_like(box[:, 0], float("nan")))
-        if self.last_seen_cx is None or self.last_seen_cx.shape != seen_cx.shape:
-            self.last_seen_cx = torch.full_like(seen_cx, float("nan"))
-        self.last_seen_cx = torch.where(slot < k, seen_cx, self.last_seen_cx)  # (B,)
+        cx = 0.5 * (box[:, 0] + box[:, 2])  # (B,) the referred box's centre x
+        if self.last_seen_cx is None or self.last_seen_cx.shape != cx.shape:
+            self.last_seen_cx = torch.full_like(cx, float("nan"))
+        self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
         if schema.CATALOG_TRACK_ID_KEY in batch:  # the tracker id of the chosen person, -1 for <NO_EXIST>
             tid = batch[schema.CATALOG_TRACK_ID_KEY].to(dev).long().view(b, -1)

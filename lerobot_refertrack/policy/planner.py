@@ -65,7 +65,8 @@ def keyframe_weights(
     e = ((dev * v).sum(1) / v.sum(1).clamp(min=1)).sqrt()  # (B,)
     w = 1.0 + gain * e
     counted = v.sum(1) > 0  # (B,)
-    return w / (w * counted).sum().div(counted.sum().clamp(min=1)).clamp(min=1e-6)
+    mean = (w * counted).sum() / counted.sum().clamp(min=1)
+    return w / mean.clamp(min=1e-6)
 
 
 def waypoints_to_commands(waypoints: torch.Tensor, dt: float, steps: tuple[int, ...] | None = None) -> torch.Tensor:

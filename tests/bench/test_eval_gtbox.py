@@ -52,6 +52,8 @@ def test_evaluation_switches_of_a_loaded_checkpoint(ckpt):
             bench_eval.parse_method_spec(bad)
     with pytest.raises(ValueError, match="command_horizon must be one of the waypoint steps"):
         bench_eval.make_method(f"{ckpt}@command_horizon=99", "cpu")
+    with pytest.raises(ValueError, match="fallback_turn_rate must be >= 0"):  # checked after the override too
+        bench_eval.make_method(f"{ckpt}@fallback_turn_rate=-1", "cpu")
 
 
 def test_refertrack_eval_refuses_bad_combinations(capsys):

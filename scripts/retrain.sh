@@ -20,6 +20,7 @@ WORKERS=${WORKERS:-2}
 NAV_EPISODES=${NAV_EPISODES:-100}     # expert episodes attempted (successful ones are kept)
 NOISE=${NOISE:-0.2,0.05,0.4}           # std of the noise on the executed expert vx,vy,wz (labels stay the expert's)
 START_YAW=${START_YAW:-0,25}          # degrees LO,HI: collection and DAgger starts turned this far from the target
+ORACLE_SET=${ORACLE_SET-}             # OracleConfig FIELD=VALUE changes of the labelling expert, space-separated
 QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
 QA_PER_NAV=${QA_PER_NAV:-2.0}         # Refer-QA frames per navigation frame in the mix
 STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model
@@ -39,6 +40,7 @@ INSTRUCTION_SETS=${INSTRUCTION_SETS-train heldout human}  # one table per set (e
 
 run() { echo "+ $*" >&2; "$@"; }
 cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_STEPS")
+oracle=(); [ -n "$ORACLE_SET" ] && read -ra sets <<< "$ORACLE_SET" && oracle=(--oracle_set "${sets[@]}")
 ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
 beta() { IFS=, read -ra b <<< "$DAGGER_BETAS"; echo "${b[$(($1 - 1))]:-${b[-1]}}"; }  # beta <round>
 train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
@@ -51,7 +53,7 @@ train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
 mkdir -p "$R"
 run "$BIN/refertrack-collect" --output "$R/nav" --num_episodes "$NAV_EPISODES" --image_size "$IMAGE_SIZE" \
     --num_slots "$NUM_SLOTS" --workers "$WORKERS" --action_noise "$NOISE" --start_yaw_offset_deg "$START_YAW" \
-    "${cap[@]}"
+    "${cap[@]}" "${oracle[@]}"
 run "$BIN/refertrack-referqa" --output "$R/qa" --num_images "$QA_IMAGES" --image_size "$IMAGE_SIZE" --num_slots "$NUM_SLOTS"
 run "$BIN/refertrack-mix" --nav "$R/nav" --qa "$R/qa" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
 train 0 "$R/mix0" "$STEPS"
@@ -61,7 +63,7 @@ for r in $(seq 1 "$DAGGER_ROUNDS"); do
   run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
       --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \
       --num_slots "$NUM_SLOTS" --expert_mix "$(beta "$r")" --workers "$WORKERS" --aggregate "$nav" \
-      --start_yaw_offset_deg "$START_YAW" "${cap[@]}"
+      --start_yaw_offset_deg "$START_YAW" "${cap[@]}" "${oracle[@]}"
   nav="$R/dagger${r}_agg"
   run "$BIN/refertrack-mix" --nav "$nav" --qa "$R/qa" --output "$R/mix$r" --qa_per_nav "$QA_PER_NAV"
   init=""; [ "$ROUND_INIT" = last ] && init="$(ckpt $((r - 1)))"

@@ -39,7 +39,7 @@ from lerobot_refertrack.data.dataset_io import (
     staging_path,
 )
 from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner, NoisyExpert
-from lerobot_refertrack.expert.oracle import OracleConfig
+from lerobot_refertrack.expert.oracle import OracleConfig, parse_overrides
 from lerobot_refertrack.perception.sim_detector import SimDetectorConfig
 
 SPLITS = ("STT", "DT", "AT")
@@ -380,6 +380,14 @@ def add_variety_args(p: argparse.ArgumentParser) -> None:
         default="0,0",
         help="LO,HI: the robot starts turned LO-HI degrees (either side) from facing the target (off-centre starts)",
     )
+    p.add_argument(
+        "--oracle_set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="OracleConfig fields of the labelling expert to change, e.g. safety_s=0.1 predict_s=0.1 end_range=-1 "
+        "(the expert without the target's future route)",
+    )
 
 
 def parse_numbers(parser: argparse.ArgumentParser, flag: str, text: str, names: str) -> tuple[float, ...]:
@@ -404,6 +412,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
         p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
     noise = parse_numbers(p, "--action_noise", a.action_noise, "vx,vy,wz")
     yaw = parse_numbers(p, "--start_yaw_offset_deg", a.start_yaw_offset_deg, "LO,HI degrees")
+    oracle = checked(p, lambda: parse_overrides(a.oracle_set))
     shared = dict(
         output=a.output,
         num_episodes=a.num_episodes,
@@ -419,6 +428,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
         overwrite=a.overwrite,
         action_noise=noise,
         start_yaw_offset_deg=yaw,
+        oracle=oracle,
     )
     return checked(p, lambda: CollectConfig(**shared, **fields))
 

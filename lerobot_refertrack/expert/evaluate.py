@@ -10,7 +10,6 @@ to ``<out>/table.md``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from collections import Counter
@@ -19,7 +18,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_refertrack.cli import ArgumentParser
-from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
+from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert, parse_overrides
 
 STRAFE_MPS = 0.01  # a command with |vy| above this counts as a strafing step
 
@@ -67,31 +66,6 @@ def evaluate_split(
         if sink:
             sink.close()
     return aggregate(finals), finals
-
-
-def parse_overrides(pairs: list[str]) -> OracleConfig:
-    """``["field=value", ...]`` -> an ``OracleConfig`` with those fields changed (bool, int, float or tuple of
-    floats, as the field's default); a ValueError names an unknown field or a value of the wrong kind."""
-    base = OracleConfig()
-    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(OracleConfig)}
-    changes: dict = {}
-    for pair in pairs:
-        name, sep, text = pair.partition("=")
-        if not sep or name not in fields:
-            raise ValueError(f"expected FIELD=VALUE with a field of OracleConfig, got {pair!r}")
-        default = fields[name]
-        try:
-            if isinstance(default, bool):
-                if text.lower() not in ("true", "false"):
-                    raise ValueError
-                changes[name] = text.lower() == "true"
-            elif isinstance(default, tuple):
-                changes[name] = tuple(float(v) for v in text.split(","))
-            else:
-                changes[name] = type(default)(text)
-        except ValueError:
-            raise ValueError(f"{name}={text!r}: expected a {type(default).__name__} like {default!r}") from None
-    return dataclasses.replace(base, **changes)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -37,6 +37,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -146,6 +147,31 @@ class OracleConfig:
             raise ValueError(
                 f"backup_distance ({self.backup_distance}) must be < follow_distance ({self.follow_distance})"
             )
+
+
+def parse_overrides(pairs: list[str]) -> OracleConfig:
+    """``["field=value", ...]`` -> an ``OracleConfig`` with those fields changed (bool, int, float or tuple of
+    floats, as the field's default); a ValueError names an unknown field or a value of the wrong kind."""
+    base = OracleConfig()
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(OracleConfig)}
+    changes: dict = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"expected FIELD=VALUE with a field of OracleConfig, got {pair!r}")
+        default = fields[name]
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false"):
+                    raise ValueError
+                changes[name] = text.lower() == "true"
+            elif isinstance(default, tuple):
+                changes[name] = tuple(float(v) for v in text.split(","))
+            else:
+                changes[name] = type(default)(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r}: expected a {type(default).__name__} like {default!r}") from None
+    return dataclasses.replace(base, **changes)
 
 
 def predict_positions(target, horizon_s: float, dt: float) -> np.ndarray:

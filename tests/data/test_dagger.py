@@ -97,3 +97,20 @@ def test_off_centre_starts_reach_the_env_and_are_validated():
         with pytest.raises(SystemExit) as err:
             parse_args(["--start_yaw_offset_deg", bad])
         assert err.value.code == 2
+
+
+def test_the_labelling_expert_takes_oracle_overrides(tmp_path):
+    from lerobot_refertrack.data.collect import make_runner
+
+    args = ["--image_size", "64", "--num_slots", "4", "--oracle_set", "feedforward=0", "end_range=-1"]
+    config = parse_args(args)
+    assert config.oracle.feedforward == 0.0 and config.oracle.end_range == -1.0
+    assert config.oracle.safety_s == CollectConfig().oracle.safety_s  # the fields not named stay the defaults
+    assert make_runner(config).oracle_config == config.oracle
+    (tmp_path / "config.json").write_text("{}")  # refertrack-dagger reads the same flag
+    dagger_config, _ = dagger.parse_args(["--policy_path", str(tmp_path), "--output", str(tmp_path / "r"), *args])
+    assert dagger_config.oracle == config.oracle
+    for bad in ("nope=1", "feedforward", "end_holonomic=yes"):
+        with pytest.raises(SystemExit) as err:
+            parse_args(["--oracle_set", bad])
+        assert err.value.code == 2

@@ -20,7 +20,10 @@ WORKERS=${WORKERS:-2}
 NAV_EPISODES=${NAV_EPISODES:-100}     # expert episodes attempted (successful ones are kept)
 NOISE=${NOISE:-0.2,0.05,0.4}           # std of the noise on the executed expert vx,vy,wz (labels stay the expert's)
 START_YAW=${START_YAW:-0,25}          # degrees LO,HI: collection and DAgger starts turned this far from the target
-ORACLE_SET=${ORACLE_SET-}             # OracleConfig FIELD=VALUE changes of the labelling expert, space-separated
+# OracleConfig FIELD=VALUE changes of the labelling expert, space-separated (empty: the oracle as it is). The default
+# is the observable expert of round 6: nothing of the target's future route or end point, no feed-forward of its
+# velocity, so that the labels are a function of what the policy sees (README, round 6)
+ORACLE_SET=${ORACLE_SET-safety_s=0.1 predict_s=0.1 end_range=-1 feedforward=0}
 QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
 QA_PER_NAV=${QA_PER_NAV:-2.0}         # Refer-QA frames per navigation frame in the mix
 STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model

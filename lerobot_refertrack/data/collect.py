@@ -386,7 +386,7 @@ def add_variety_args(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="FIELD=VALUE",
         help="OracleConfig fields of the labelling expert to change, e.g. safety_s=0.1 predict_s=0.1 end_range=-1 "
-        "(the expert without the target's future route)",
+        "feedforward=0 (the observable expert: nothing of the target's future route, end point or velocity)",
     )
 
 

@@ -26,7 +26,7 @@ from lerobot_refertrack.cli import ArgumentParser, checked
 from lerobot_refertrack.expert.oracle import OracleConfig, parse_overrides
 
 AXES = {"vx": 0, "wz": 2}  # the label components scored
-INPUTS = ("state", "box", "box+state", "privileged", "privileged+state")  # the input sets, in the printed order
+INPUTS = ("state", "box", "box+state", "privileged", "privileged+state")  # input sets (columns of roll_out joined by +)
 
 
 @dataclasses.dataclass
@@ -151,16 +151,9 @@ def score(rows: dict[str, np.ndarray], config: LabelsConfig) -> dict:
     """Held-out R² per input set, label axis and step subset (``all``, ``pursue``; None where a subset has no step
     on one side of the split)."""
     test = rows["episode"] % 5 == 0
-    sets = {
-        "state": [rows["state"]],
-        "box": [rows["box"]],
-        "box+state": [rows["box"], rows["state"]],
-        "privileged": [rows["privileged"]],
-        "privileged+state": [rows["privileged"], rows["state"]],
-    }
     out: dict = {"steps": int(len(test)), "pursue_share": round(float(rows["pursue"].mean()), 3)}
     for name in INPUTS:
-        x = np.concatenate(sets[name], axis=1)
+        x = np.concatenate([rows[part] for part in name.split("+")], axis=1)  # (N, F): the named columns side by side
         for axis, j in AXES.items():
             for subset, m in (("all", np.ones(len(test), bool)), ("pursue", rows["pursue"].astype(bool))):
                 if test[m].all() or not test[m].any():  # no such step on one side of the split
@@ -181,8 +174,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--fit-steps", type=int, default=2500)
     p.add_argument("--max-steps", type=int, default=300)
     a = p.parse_args(argv)
+    from lerobot_refertrack.sim.episodes import SPLITS
+
     splits = tuple(s.strip() for s in a.splits.split(","))
-    if any(s not in ("STT", "DT", "AT") for s in splits):
+    if any(s not in SPLITS for s in splits):
         p.error(f"--splits must be a comma-separated subset of STT,DT,AT, got {a.splits!r}")
     oracle = checked(p, lambda: parse_overrides(a.oracle_set))
     config = checked(

@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data,refer,copycat,labels,eval,serve,detector,size,cache,gpu} [args...]``:
+"""``refertrack-bench {policy,sim,data,refer,copycat,labels,boxbc,eval,serve,detector,size,cache,gpu} [args...]``:
 ``bench.<name>.main``."""
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ BENCHES = {
     "refer": "a checkpoint's refer accuracy on a dataset, with and without the TVBI history, by catalog case",
     "copycat": "how much a checkpoint's command copies its measured-velocity input, in closed loop",
     "labels": "how well the box history, the measured velocity and privileged state predict the expert's labels",
+    "boxbc": "a dataset's labels in closed loop: an MLP on the referred box history + velocity, perfect referral",
     "eval": "the results table: checkpoints and baselines on the val suites, failures, chart, episodes, videos",
     "serve": "refertrack-serve under load and faults on loopback: latency, stale drops, errors, memory",
     "detector": "a pixel detector's recall and precision on held-out evt_track renders",

@@ -30,6 +30,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -279,10 +280,12 @@ class Recorder:
 
 
 class BaselineMethod:
-    """One baseline controller per sub-env (a SyncVectorEnv: the controllers read ``vec.envs[i]``)."""
+    """One baseline controller per sub-env (a SyncVectorEnv: the controllers read ``vec.envs[i]``). ``baseline``: a
+    name of ``BASELINES``, or a function returning a fresh controller (``reset(obs, env)``, ``act(obs, env)``)."""
 
-    def __init__(self, name: str, baseline: str) -> None:
-        self.name, self.baseline = name, baseline
+    def __init__(self, name: str, baseline: str | Callable[[], object]) -> None:
+        self.name = name
+        self.make = (lambda: make_baseline(baseline)) if isinstance(baseline, str) else baseline
         self.controllers: list = []
 
     @staticmethod
@@ -290,7 +293,7 @@ class BaselineMethod:
         return {k: (v[i] if not isinstance(v, dict) else {c: x[i] for c, x in v.items()}) for k, v in obs.items()}
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
-        self.controllers = [make_baseline(self.baseline) for _ in range(vec.num_envs)]
+        self.controllers = [self.make() for _ in range(vec.num_envs)]
         for i, c in enumerate(self.controllers):
             c.reset(self._one(obs, i), vec.envs[i])
 
@@ -449,11 +452,13 @@ def bar_chart(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def run(config: EvalConfig) -> list[dict]:
-    """Evaluates every method on every split and writes the output folder. Returns the per-episode rows."""
+def run(config: EvalConfig, methods: list | None = None) -> list[dict]:
+    """Evaluates every method on every split and writes the output folder. Returns the per-episode rows.
+    ``methods``: built ones (``BaselineMethod``, ``PolicyMethod``) instead of ``config.methods``' specs."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    methods = [make_method(spec, config.device) for spec in config.methods]  # a bad method fails before any episode
+    if methods is None:  # a bad method fails before any episode
+        methods = [make_method(spec, config.device) for spec in config.methods]
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise ValueError(f"method labels must differ, got {names}; name them with label=path")

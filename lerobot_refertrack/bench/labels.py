@@ -63,38 +63,51 @@ def box_history(boxes: list[np.ndarray], history: int) -> np.ndarray:
     return out.reshape(-1)
 
 
-def heldout_r2(x: np.ndarray, y: np.ndarray, test: np.ndarray, fit_steps: int, seed: int = 0) -> float:
-    """Held-out R² of a 2x128 ReLU MLP fitted on the rows not in ``test`` (bool (N,)). x: (N, F); y: (N,)."""
-    import torch
+class MLP:
+    """A 2-layer ReLU MLP fitted by Adam on standardized inputs; ``predict`` maps (N, F) rows to (N, D) outputs."""
 
+    def __init__(self, x: np.ndarray, y: np.ndarray, fit_steps: int, seed: int = 0, hidden: int = 128) -> None:
+        """x: (N, F) inputs; y: (N,) or (N, D) targets; ``fit_steps`` Adam steps (lr 1e-3) on batches of 256."""
+        import torch
+
+        g = torch.Generator().manual_seed(seed)
+        torch.manual_seed(seed)
+        xt = torch.as_tensor(x, dtype=torch.float32)  # (N, F)
+        yt = torch.as_tensor(y, dtype=torch.float32).reshape(len(xt), -1)  # (N, D)
+        self.mu, self.sd = xt.mean(0), xt.std(0).clamp(min=1e-6)  # (F,) each
+        self.net = torch.nn.Sequential(
+            torch.nn.Linear(xt.shape[1], hidden),
+            torch.nn.ReLU(),
+            torch.nn.Linear(hidden, hidden),
+            torch.nn.ReLU(),
+            torch.nn.Linear(hidden, yt.shape[1]),
+        )
+        opt = torch.optim.Adam(self.net.parameters(), 1e-3)
+        xn = (xt - self.mu) / self.sd
+        for _ in range(fit_steps):
+            i = torch.randint(0, len(xn), (256,), generator=g)
+            loss = ((self.net(xn[i]) - yt[i]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        self.net.eval()
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """(N, F) -> (N, D) float64."""
+        import torch
+
+        with torch.no_grad():
+            xt = (torch.as_tensor(x, dtype=torch.float32) - self.mu) / self.sd
+            return self.net(xt).double().numpy()
+
+
+def heldout_r2(x: np.ndarray, y: np.ndarray, test: np.ndarray, fit_steps: int, seed: int = 0) -> float:
+    """Held-out R² of a 2x128 ReLU ``MLP`` fitted on the rows not in ``test`` (bool (N,)). x: (N, F); y: (N,)."""
     if test.all() or not test.any():
         raise ValueError(f"need rows on both sides of the split, got {int(test.sum())} held out of {len(test)}")
-    g = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)[:, None]
-    mu, sd = xt[~test].mean(0), xt[~test].std(0).clamp(min=1e-6)
-    xt = (xt - mu) / sd
-    net = torch.nn.Sequential(
-        torch.nn.Linear(xt.shape[1], 128),
-        torch.nn.ReLU(),
-        torch.nn.Linear(128, 128),
-        torch.nn.ReLU(),
-        torch.nn.Linear(128, 1),
-    )
-    opt = torch.optim.Adam(net.parameters(), 1e-3)
-    train = torch.as_tensor(~test)
-    xa, ya = xt[train], yt[train]
-    for _ in range(fit_steps):
-        i = torch.randint(0, len(xa), (256,), generator=g)
-        loss = ((net(xa[i]) - ya[i]) ** 2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        te = torch.as_tensor(test)
-        err = ((net(xt[te]) - yt[te]) ** 2).mean().item()
-        var = yt[te].var().item()
-    return float(1.0 - err / max(var, 1e-12))
+    net = MLP(x[~test], y[~test], fit_steps, seed)
+    err = float(((net.predict(x[test])[:, 0] - y[test]) ** 2).mean())
+    return float(1.0 - err / max(float(np.var(y[test], ddof=1)), 1e-12))
 
 
 def roll_out(config: LabelsConfig) -> dict[str, np.ndarray]:

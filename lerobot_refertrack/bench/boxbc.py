@@ -77,7 +77,11 @@ def training_rows(columns: dict[str, np.ndarray], config: BoxBCConfig) -> tuple[
         y.append(columns[schema.ACTION_KEY][i, :3])
     if not x:
         raise ValueError("the dataset has no nav rows (every row is a Refer-QA sample)")
-    return np.asarray(x), np.asarray(y, dtype=np.float64)
+    x_arr, y_arr = np.asarray(x), np.asarray(y, dtype=np.float64)
+    bad = np.flatnonzero(~(np.isfinite(x_arr).all(1) & np.isfinite(y_arr).all(1)))
+    if bad.size:
+        raise ValueError(f"{bad.size} nav rows hold a non-finite box, velocity or label (the first: nav row {bad[0]})")
+    return x_arr, y_arr
 
 
 def read_columns(root: str) -> dict[str, np.ndarray]:

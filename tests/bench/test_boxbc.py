@@ -47,6 +47,13 @@ def test_training_rows_follow_each_episode_in_frame_order():
     assert x0[:, 10:].tolist() == [[0, 0, 0]] * 4
 
 
+def test_a_nan_label_is_a_clear_error():
+    cols = _columns()
+    cols[schema.ACTION_KEY][3, 2] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        boxbc.training_rows(cols, boxbc.BoxBCConfig(dataset="unused"))
+
+
 def test_a_dataset_of_questions_only_is_a_clear_error():
     cols = _columns()
     cols[schema.SAMPLE_IS_QA_KEY][:] = 1

@@ -57,7 +57,7 @@ def box_history(boxes: list[np.ndarray], history: int) -> np.ndarray:
     """``(history * 5,)``: the last ``history`` target boxes (newest first, zeros before the episode) and whether
     each was in the catalog. boxes: the episode's (4,) normalized xyxy boxes so far, zeros when absent."""
     out = np.zeros((history, 5))
-    for i, b in enumerate(boxes[::-1][:history]):
+    for i, b in enumerate(reversed(boxes[-history:])):  # the last history boxes, newest first
         out[i, :4] = b
         out[i, 4] = float(b[3] > b[1])
     return out.reshape(-1)

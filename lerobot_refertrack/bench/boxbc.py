@@ -59,6 +59,11 @@ def features(boxes: list[np.ndarray], state: np.ndarray, config: BoxBCConfig) ->
     return np.concatenate([box_history(boxes, config.history), v])
 
 
+def target_row(boxes: np.ndarray, slot: int) -> np.ndarray:
+    """(4,) the catalog row ``slot`` of (K, 4) ``boxes``, zeros for K (<NO_EXIST>: no target in the catalog)."""
+    return boxes[slot] if 0 <= slot < len(boxes) else np.zeros(4)
+
+
 def training_rows(columns: dict[str, np.ndarray], config: BoxBCConfig) -> tuple[np.ndarray, np.ndarray]:
     """(x (N, F), y (N, 3)) from a dataset's columns in frame order: every nav frame's features and its label
     command. columns: ``COLUMNS`` as (N, D) arrays plus ``episode_index`` and ``frame_index`` (N,)."""
@@ -72,7 +77,7 @@ def training_rows(columns: dict[str, np.ndarray], config: BoxBCConfig) -> tuple[
         if columns["episode_index"][i] != last_ep:
             last_ep, boxes = columns["episode_index"][i], []
         slot = int(columns[schema.TARGET_SLOT_KEY][i, 0])
-        boxes.append(boxes_all[i].reshape(k, 4)[slot] if 0 <= slot < k else np.zeros(4))
+        boxes.append(target_row(boxes_all[i].reshape(k, 4), slot))
         x.append(features(boxes, columns[schema.STATE_KEY][i], config))
         y.append(columns[schema.ACTION_KEY][i, :3])
     if not x:
@@ -113,8 +118,7 @@ class BoxBCController:
 
     def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
         slot = gt_target_slot(obs, env.unwrapped.sim_state())
-        boxes, valid, _ = catalog_of(obs)
-        self.boxes.append(boxes[slot] if slot < len(valid) else np.zeros(4))
+        self.boxes.append(target_row(catalog_of(obs)[0], slot))
         x = features(self.boxes, np.asarray(obs["agent_pos"]), self.config)  # (F,)
         return self.model.predict(x[None])[0].astype(np.float32), slot
 

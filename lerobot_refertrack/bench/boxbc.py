@@ -8,6 +8,11 @@ is not in the catalog, which it sees as an absent box)::
 
     refertrack-bench boxbc --dataset outputs/retrain6/dagger2_agg --splits STT,DT --n-episodes 30
 
+With ``--dagger-rounds N`` it first runs DAgger on the controller itself: each round, the fitted MLP drives
+``--dagger-episodes`` training episodes (the expert's command executed with probability beta), the oracle (with
+``--oracle-set``'s changes, as the dataset's collection) labels every state, the rows join the dataset's and the MLP is
+fitted again. That is the ceiling of a box controller once DAgger has shown it its own mistakes.
+
 The rows are a ceiling for the waypoint head of a checkpoint trained on those labels, as far as boxes and speed can
 tell: what is left between them and the oracle needs the frames (walls, doors) or more memory. Minutes on a CPU,
 against an hour and a half for a retrain. The output folder is ``refertrack-bench eval``'s, plus ``fit.json``.
@@ -26,6 +31,9 @@ from lerobot_refertrack import schema
 from lerobot_refertrack.baselines import catalog_of, gt_target_slot
 from lerobot_refertrack.bench.labels import MLP, box_history
 from lerobot_refertrack.cli import ArgumentParser, checked
+from lerobot_refertrack.data.dagger import BETA_STREAM
+from lerobot_refertrack.data.episode import EpisodeJob, EpisodeRecord, EpisodeRunner
+from lerobot_refertrack.expert.oracle import OracleConfig, parse_overrides
 
 COLUMNS = (  # read from the dataset, each (N, D)
     schema.STATE_KEY,
@@ -44,12 +52,27 @@ class BoxBCConfig:
     hidden: int = 256  # MLP width
     fit_steps: int = 6000  # Adam steps of the fit, batches of 256
     seed: int = 0
+    dagger_rounds: int = 0  # rounds of DAgger on the controller before the evaluation
+    dagger_episodes: int = 50  # training episodes rolled out per round
+    dagger_betas: tuple[float, ...] = (0.5, 0.25)  # per round (the last repeats): P(a step executes the expert)
+    dagger_seed_start: int = 500_000  # first training seed of round 1 (round r: + (r - 1) * dagger_episodes)
+    start_yaw_offset_deg: tuple[float, float] = (0.0, 25.0)  # rollout starts turned this far, as make retrain's
 
     def __post_init__(self) -> None:
         if self.history < 1 or self.hidden < 1 or self.fit_steps < 1:
             raise ValueError(
                 f"history, hidden and fit_steps must be >= 1, got {self.history}, {self.hidden}, {self.fit_steps}"
             )
+        if self.dagger_rounds < 0 or self.dagger_episodes < 1:
+            raise ValueError(
+                f"dagger_rounds must be >= 0 and dagger_episodes >= 1, got {self.dagger_rounds}, {self.dagger_episodes}"
+            )
+        if not self.dagger_betas or any(not 0.0 <= b <= 1.0 for b in self.dagger_betas):
+            raise ValueError(f"dagger_betas must be probabilities in [0, 1], got {self.dagger_betas}")
+
+    def beta(self, round_index: int) -> float:
+        """DAgger's beta of round ``round_index`` (1-based): its entry of ``dagger_betas``, the last beyond them."""
+        return self.dagger_betas[min(round_index, len(self.dagger_betas)) - 1]
 
 
 def features(boxes: list[np.ndarray], state: np.ndarray, config: BoxBCConfig) -> np.ndarray:
@@ -123,6 +146,90 @@ class BoxBCController:
         return self.model.predict(x[None])[0].astype(np.float32), slot
 
 
+class BoxBCDriver:
+    """DAgger's driver (``episode.Driver``): executes the controller's command on the ground-truth target row, or
+    the expert's with probability ``beta`` (seeded per episode and step as ``refertrack-dagger``'s)."""
+
+    def __init__(self, controller: BoxBCController, runner: EpisodeRunner, beta: float) -> None:
+        self.controller, self.runner, self.beta = controller, runner, beta
+
+    def reset(self, job: EpisodeJob) -> None:
+        self.controller.boxes = []
+
+    def act(self, obs: dict, instruction: str, expert_action: np.ndarray, job: EpisodeJob, step: int) -> np.ndarray:
+        command, _ = self.controller.act(obs, self.runner.env(job.split))  # every step: its box history
+        draw = np.random.default_rng([job.seed, job.index, step, BETA_STREAM]).uniform()
+        return np.asarray(expert_action if draw < self.beta else command, dtype=np.float32)
+
+
+def record_columns(records: list[EpisodeRecord]) -> dict[str, np.ndarray]:
+    """Episode records as ``training_rows``' columns ((N, D) float64 per key of ``COLUMNS``, episode and frame)."""
+    out = {
+        c: np.concatenate([r.frames[c].reshape(r.num_frames, -1) for r in records]).astype(np.float64) for c in COLUMNS
+    }
+    out["episode_index"] = np.concatenate([np.full(r.num_frames, i) for i, r in enumerate(records)])
+    out["frame_index"] = np.concatenate([np.arange(r.num_frames) for r in records])
+    return out
+
+
+def dagger(
+    model: MLP,
+    x: np.ndarray,
+    y: np.ndarray,
+    config: BoxBCConfig,
+    oracle: OracleConfig,
+    image_size: int,
+    num_slots: int,
+    max_steps: int,
+) -> tuple[MLP, np.ndarray, np.ndarray, list[dict]]:
+    """``config.dagger_rounds`` rounds of DAgger from ``model`` fitted on rows (x (N, F), y (N, 3)), with episodes of
+    at most ``max_steps``: returns the last model, the aggregated rows and each round's rollout summary."""
+    from tqdm import tqdm
+
+    from lerobot_refertrack.data.collect import CollectConfig, episode_jobs
+
+    controller = BoxBCController(model, config)
+    runner = EpisodeRunner(
+        image_size,
+        num_slots,
+        oracle=oracle,
+        max_episode_steps=max_steps,
+        start_yaw_offset_deg=config.start_yaw_offset_deg,
+    )
+    summaries = []
+    try:
+        for r in range(1, config.dagger_rounds + 1):
+            runner.driver = BoxBCDriver(controller, runner, config.beta(r))
+            jobs = episode_jobs(
+                CollectConfig(
+                    num_episodes=config.dagger_episodes,
+                    seed=config.seed + r,
+                    seed_start=config.dagger_seed_start + (r - 1) * config.dagger_episodes,
+                    image_size=image_size,
+                    num_slots=num_slots,
+                )
+            )
+            records = []
+            with tqdm(jobs, desc=f"boxbc dagger {r}", unit="ep") as bar:
+                for job in bar:
+                    records.append(runner.run(job))
+                    bar.set_postfix(sr=f"{100 * np.mean([rec.success for rec in records]):.1f}")
+            rx, ry = training_rows(record_columns(records), config)
+            x, y = np.concatenate([x, rx]), np.concatenate([y, ry])
+            controller.model = MLP(x, y, config.fit_steps, config.seed + r, config.hidden)
+            summaries.append(
+                {
+                    "round": r,
+                    "beta": config.beta(r),
+                    "rollout_sr": round(100 * float(np.mean([rec.success for rec in records])), 1),
+                    "rows_added": len(rx),
+                }
+            )
+    finally:
+        runner.close()
+    return controller.model, x, y, summaries
+
+
 def main(argv: list[str] | None = None) -> None:
     from lerobot_refertrack.bench import eval as bench_eval
 
@@ -134,11 +241,31 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-state", action="store_true", help="do not read the measured velocity")
     p.add_argument("--fit-steps", type=int, default=6000)
     p.add_argument("--episode-length", type=int, default=300)
+    p.add_argument("--dagger-rounds", type=int, default=0, help="rounds of DAgger on the controller first")
+    p.add_argument("--dagger-episodes", type=int, default=50, help="training episodes per DAgger round")
+    p.add_argument("--dagger-betas", default="0.5,0.25", help="per round, P(a step executes the expert)")
+    p.add_argument(
+        "--oracle-set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="OracleConfig changes of DAgger's labelling expert (those the dataset was collected with)",
+    )
     p.add_argument("--out", default="outputs/bench_boxbc")
     a = p.parse_args(argv)
     config = checked(
-        p, lambda: BoxBCConfig(dataset=a.dataset, history=a.history, state=not a.no_state, fit_steps=a.fit_steps)
+        p,
+        lambda: BoxBCConfig(
+            dataset=a.dataset,
+            history=a.history,
+            state=not a.no_state,
+            fit_steps=a.fit_steps,
+            dagger_rounds=a.dagger_rounds,
+            dagger_episodes=a.dagger_episodes,
+            dagger_betas=tuple(float(b) for b in a.dagger_betas.split(",")),
+        ),
     )
+    oracle = checked(p, lambda: parse_overrides(a.oracle_set))
     eval_config = checked(
         p,
         lambda: bench_eval.EvalConfig(
@@ -151,10 +278,17 @@ def main(argv: list[str] | None = None) -> None:
         ),
     )
     t0 = time.time()
-    x, y = training_rows(checked(p, lambda: read_columns(a.dataset)), config)
+    columns = checked(p, lambda: read_columns(a.dataset))
+    x, y = training_rows(columns, config)
     model = MLP(x, y, config.fit_steps, config.seed, config.hidden)
+    fit = {**asdict(config), "oracle_set": a.oracle_set, "dataset_rows": len(x)}
+    if config.dagger_rounds:
+        num_slots = columns[schema.CATALOG_BOXES_KEY].shape[1] // 4
+        model, x, y, fit["dagger"] = dagger(
+            model, x, y, config, oracle, eval_config.image_size, num_slots, eval_config.episode_length
+        )
     mse = ((model.predict(x) - y) ** 2).mean(0)  # (3,) training error per axis
-    fit = {**asdict(config), "rows": len(x), "train_mse": dict(zip(schema.STATE_NAMES, np.round(mse, 4).tolist()))}
+    fit.update(rows=len(x), train_mse=dict(zip(schema.STATE_NAMES, np.round(mse, 4).tolist())))
     fit["fit_s"] = round(time.time() - t0, 1)
     print(json.dumps(fit))
     method = bench_eval.BaselineMethod("boxbc", lambda: BoxBCController(model, config))

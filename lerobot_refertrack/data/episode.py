@@ -138,6 +138,10 @@ class EpisodeRunner:
             self._envs[split] = (env, detector)
         return self._envs[split]
 
+    def env(self, split: str):
+        """The env of ``split`` (built on first use), as ``run`` steps it: a driver may read its simulator state."""
+        return self._env(split)[0]
+
     def run(self, job: EpisodeJob) -> EpisodeRecord:
         env, detector = self._env(job.split)
         expert = OracleExpert(self.oracle_config)

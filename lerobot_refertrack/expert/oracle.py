@@ -139,10 +139,18 @@ class OracleConfig:
     sidestep_clearance: float = 0.3  # m: ... and that person stands within its radius plus this of the line
     sidestep_until_px: float = 1.5  # x the facing bound: a robot stepping aside goes on until the frame shows this
     escape_probe: float = 0.5  # m of straight drive that must be free along the chosen direction
+    # Memory: for this long after the target left the frame, the out-of-sight path leads to where the robot last saw
+    # it (moved on along the velocity it was last seen walking at, times memory_velocity), not to where the map has
+    # it; then, or once there, the map's target again. Labels of the first hidden steps then follow from what the
+    # robot saw. 0: always the map's target.
+    memory_s: float = 0.0
+    memory_velocity: float = 1.0  # fraction of the last seen velocity the remembered point moves on at
 
     def __post_init__(self) -> None:
         if self.follow_distance <= 0 or self.lookahead <= 0 or self.path_spacing <= 0:
             raise ValueError(f"follow_distance, lookahead, path_spacing must be > 0, got {self}")
+        if self.memory_s < 0 or self.memory_velocity < 0:
+            raise ValueError(f"memory_s and memory_velocity must be >= 0, got {self.memory_s}, {self.memory_velocity}")
         if self.backup_distance >= self.follow_distance:
             raise ValueError(
                 f"backup_distance ({self.backup_distance}) must be < follow_distance ({self.follow_distance})"
@@ -228,6 +236,8 @@ class OracleExpert:
         self._end_pursue = False  # the robot pursued last step where the pixels count (the keep bound applies)
         self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
         self._unstick = 0  # steps left of backing out of a wall contact
+        self._seen: tuple[np.ndarray, np.ndarray] | None = None  # the target's (position, velocity) last in the frame
+        self._unseen_steps = 0  # steps since then
         self.last_info: dict = {}
 
     def _static(self, state) -> np.ndarray:
@@ -460,6 +470,26 @@ class OracleExpert:
                 return int(i)
         return geo.point_at_distance_from_end(path, c.follow_distance)
 
+    def remembered(self, state) -> np.ndarray | None:
+        """Where the target was last seen in the frame, moved on along its velocity then, while ``memory_s`` after it
+        left the frame has not passed; None when the frame shows it, memory is off, or it has run out. Call once per
+        step (it counts the unseen steps)."""
+        c, tgt = self.config, state.target
+        if state.detections.target_index is not None:
+            self._seen = (np.asarray(tgt.position, dtype=np.float64), np.asarray(tgt.velocity, dtype=np.float64))
+            self._unseen_steps = 0
+            return None
+        self._unseen_steps += 1
+        elapsed = self._unseen_steps * state.dt
+        if c.memory_s <= 0 or self._seen is None or elapsed > c.memory_s:
+            return None
+        position, velocity = self._seen
+        point = position + velocity * c.memory_velocity * elapsed
+        if float(np.hypot(*(point - np.asarray(state.robot.position)))) <= c.follow_distance + c.goal_tolerance:
+            self._unseen_steps = int(math.ceil(c.memory_s / state.dt)) + 1  # there, and no sight: memory has run out
+            return None
+        return point
+
     def plan_to_target(self, state) -> np.ndarray:
         """A densified world path ``(M, 2)`` from the robot to the target over the inflated static grid (people do
         not block the robot, but it keeps clear of them), ending exactly on the target; the straight line when A*
@@ -553,6 +583,7 @@ class OracleExpert:
         holonomic = (c.holonomic or (c.end_holonomic and end_phase)) and can_strafe
         slack = c.end_keep_slack if self._end_hold else 0.0
         shown = self.target_shown(state)
+        recall = self.remembered(state)  # (2,) or None: the out-of-sight path's goal from the last sighting
         # a robot pursuing on the pixels pursues on at fewer, until the target has arrived (then it must be shown)
         keep = self._end_pursue and not (c.arrived_no_keep and self.arrived(state))
         pursue_px = c.end_pursue_keep_px if keep else c.end_pursue_px
@@ -608,8 +639,12 @@ class OracleExpert:
         else:
             # Out of straight reach: the shortest path to the target (the reference's geodesic), its last
             # follow_distance cut off, chased at a lookahead point (the corner first on a sharp bend).
-            path = self.plan_to_target(state)
-            i_goal = self.view_index(state, path)
+            if recall is None:
+                path = self.plan_to_target(state)
+                i_goal = self.view_index(state, path)
+            else:  # the remembered point, its last follow_distance of path cut off
+                path = self.plan_to(state, recall)
+                i_goal = geo.point_at_distance_from_end(path, c.follow_distance)
             goal = path[i_goal]
             i0 = geo.closest_index(path[: i_goal + 1], p)
             remaining = path_length(path[i0 : i_goal + 1]) + float(np.hypot(*(path[i0] - p)))

@@ -1,6 +1,7 @@
 """``refertrack-bench boxbc``: a dataset's labels fitted from the referred box history, driven in closed loop."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -76,6 +77,50 @@ def test_main_fits_a_collected_dataset_and_writes_the_table(tmp_path, capsys):
     assert "| boxbc |" in (out / "table.md").read_text()
     row = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
     assert row["method"] == "boxbc" and row["split"] == "STT" and row["steps"] <= 8
+
+
+def test_dagger_rounds_add_the_controllers_own_states_labelled_by_the_oracle(tmp_path):
+    pytest.importorskip("lerobot_refertrack.sim.env")
+    from lerobot_refertrack.data.collect import CollectConfig, collect
+
+    data = tmp_path / "nav"
+    collect(CollectConfig(output=str(data), num_episodes=1, image_size=64, num_slots=4, workers=1, max_episode_steps=6))
+    out = tmp_path / "eval"
+    args = ["--dataset", str(data), "--splits", "STT", "--n-episodes", "1", "--episode-length", "5", "--out", str(out)]
+    boxbc.main([*args, "--fit-steps", "5", "--dagger-rounds", "2", "--dagger-episodes", "2", "--dagger-betas", "1,0"])
+    fit = json.loads((out / "fit.json").read_text())
+    assert [(d["round"], d["beta"]) for d in fit["dagger"]] == [(1, 1.0), (2, 0.0)]
+    added = [d["rows_added"] for d in fit["dagger"]]
+    assert all(0 < n <= 2 * 5 for n in added)  # two episodes of at most 5 steps each round
+    assert fit["rows"] == fit["dataset_rows"] + sum(added)
+    assert fit["dagger"][0]["rollout_sr"] >= 0 and "| boxbc |" in (out / "table.md").read_text()
+
+
+def test_the_controller_drives_unless_the_draw_picks_the_expert():
+    class Fixed:
+        def predict(self, x):
+            return np.full((len(x), 3), 7.0)
+
+    no_target = SimpleNamespace(detections=SimpleNamespace(target_index=None))
+    env = SimpleNamespace(unwrapped=SimpleNamespace(sim_state=lambda: no_target))
+    runner = SimpleNamespace(env=lambda split: env)
+
+    controller = boxbc.BoxBCController(Fixed(), boxbc.BoxBCConfig(dataset="unused", history=2))
+    obs = {
+        "catalog.boxes": np.zeros(8),
+        "catalog.valid": np.zeros(2),
+        "catalog.track_id": np.zeros(2),
+        "agent_pos": np.zeros(3),
+    }
+    job = boxbc.EpisodeJob(index=0, split="STT", env_seed=0, seed=0)
+    expert = np.array([1.0, 0.0, 0.5])
+    for beta, want in ((0.0, 7.0), (1.0, 1.0)):
+        driver = boxbc.BoxBCDriver(controller, runner, beta)
+        driver.reset(job)
+        assert driver.act(obs, "follow", expert, job, 0)[0] == want
+    assert len(controller.boxes) == 1  # reset clears the box history
+    with pytest.raises(ValueError, match="dagger_betas"):
+        boxbc.BoxBCConfig(dataset="unused", dagger_betas=(1.5,))
 
 
 @pytest.mark.parametrize(

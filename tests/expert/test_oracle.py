@@ -91,6 +91,29 @@ def test_goal_moves_around_a_wall_that_hides_the_target():
     assert not s.grid.occupied[path_cells[:, 0], path_cells[:, 1]].any()
 
 
+def test_with_memory_the_hidden_target_is_sought_where_it_was_last_seen():
+    seen = make_state([1.0, 1.0], 0.0, [3.0, 1.0], target_yaw=np.pi / 2, walking=True, wall_x=2.5)
+    in_frame = state_mod.Detections(
+        np.array([[20, 10, 30, 50]], np.float32), np.array([0]), np.array([300]), np.array([True]), (64, 64)
+    )
+    seen = replace(seen, detections=in_frame)
+    hidden = make_state([1.0, 1.0], 0.0, [3.5, 3.0], target_yaw=np.pi / 2, walking=True, wall_x=2.5)  # past the wall
+    ex = OracleExpert(replace(STILL, memory_s=0.5))
+    ex.act(seen)
+    ex.act(hidden)
+    assert ex.last_info["mode"] == "path"
+    assert ex.last_info["goal"][0] < 2.5 and ex.last_info["goal"][1] < 1.5  # short of the last sighting, not the map's
+    for _ in range(5):  # memory_s runs out: the map's target again, round the wall
+        ex.act(hidden)
+    assert ex.last_info["goal"][0] > 2.5
+    ex = OracleExpert(STILL)  # memory off: the map's target at once
+    ex.act(seen)
+    ex.act(hidden)
+    assert ex.last_info["goal"][0] > 2.5
+    with pytest.raises(ValueError, match="memory_s"):
+        OracleConfig(memory_s=-1.0)
+
+
 def test_predicted_positions_walk_the_remaining_route_at_top_speed():
     from lerobot_refertrack.expert.oracle import predict_positions
 

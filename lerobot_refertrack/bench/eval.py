@@ -32,6 +32,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,7 @@ EVAL_SWITCHES = {
     "fallback_turn_rate": float,
 }
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
-FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost")
+FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost_behind_walls", "lost_in_sight")
 
 
 @dataclass
@@ -68,6 +69,8 @@ class EvalConfig:
     batch_size: int = 2  # sub-envs of the vector env
     device: str = "cpu"  # torch device of the checkpoints
     switch_steps: int = 10  # identity switch: referring to a distractor for more than this many consecutive steps
+    loss_onset_steps: int = 5  # a loss is "behind walls" when, this many steps into the last stretch without the
+    # target in the catalog, walls or furniture lie on the straight line from the robot to it
     videos: int = 1  # episodes drawn per split and method (the first seeds)
     out: str = "outputs/bench_eval"
 
@@ -86,10 +89,10 @@ class EvalConfig:
         ):
             if v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
-        if self.switch_steps < 1 or self.videos < 0 or self.episode_length < 1:
+        if self.switch_steps < 1 or self.loss_onset_steps < 1 or self.videos < 0 or self.episode_length < 1:
             raise ValueError(
-                f"need switch_steps >= 1, videos >= 0, episode_length >= 1; got {self.switch_steps}, "
-                f"{self.videos}, {self.episode_length}"
+                f"need switch_steps >= 1, loss_onset_steps >= 1, videos >= 0, episode_length >= 1; got "
+                f"{self.switch_steps}, {self.loss_onset_steps}, {self.videos}, {self.episode_length}"
             )
 
 
@@ -150,10 +153,14 @@ def parse_method_spec(spec: str) -> tuple[str, str, str, dict]:
     return name, target, tvbi_boxes, switches
 
 
-def failure_kind(final: dict, ever_followed: bool, max_distractor_run: int, switch_steps: int) -> str | None:
+def failure_kind(
+    final: dict, ever_followed: bool, max_distractor_run: int, switch_steps: int, walls_at_loss: bool = False
+) -> str | None:
     """Why an episode failed (None when it succeeded), in this order: the end reason was a collision; the robot never
     followed the target for one step (never acquired); it referred to a distractor for more than ``switch_steps``
-    consecutive steps (identity switch); otherwise it lost the target (lost, or not following at the step cap)."""
+    consecutive steps (identity switch); otherwise it lost the target (lost, or not following at the step cap):
+    behind walls when ``walls_at_loss`` (walls hid it as its last stretch out of the catalog began), else in sight
+    (out of the frame, too far, or hidden by a person, with a clear line to it)."""
     if float(final["sr"]) > 0:
         return None
     if final.get("end_reason") == "collision":
@@ -162,7 +169,15 @@ def failure_kind(final: dict, ever_followed: bool, max_distractor_run: int, swit
         return "never_acquired"
     if max_distractor_run > switch_steps:
         return "identity_switch"
-    return "lost"
+    return "lost_behind_walls" if walls_at_loss else "lost_in_sight"
+
+
+def walls_hide_target(state) -> bool:
+    """Whether walls or furniture lie on the straight line from the robot to the target in ``state`` (a SimState)."""
+    from lerobot_refertrack.sim.scene import line_of_sight
+
+    robot, target = np.asarray(state.robot.position), np.asarray(state.target.position)
+    return not line_of_sight(robot, target, state.grid)
 
 
 def sr_standard_error(result: BenchResult) -> float:
@@ -185,6 +200,8 @@ class EpisodeLog:
     distractor_run: int = 0  # the current run of distractor steps
     max_distractor_run: int = 0
     first_following_step: int | None = None  # 1-based step of the first following step
+    hidden_run: int = 0  # steps in a row without the target in the catalog, up to now
+    walls_at_loss: bool = False  # walls hid the target loss_onset_steps into the current hidden run
     done: bool = False  # the episode ended: later transitions of its sub-env are frozen replays
     frames: list = field(default_factory=list)  # drawn frames, for the video episodes only
 
@@ -199,6 +216,15 @@ class EpisodeLog:
             self.none_target_shown += int(target_shown)
         self.distractor_run = self.distractor_run + 1 if who == "distractor" else 0
         self.max_distractor_run = max(self.max_distractor_run, self.distractor_run)
+
+    def sight(self, in_catalog: bool, walls_hide: Callable[[], bool], onset_steps: int) -> None:
+        """Tracks the current stretch without the target in the catalog; ``walls_hide()`` is asked at its
+        ``onset_steps``-th step."""
+        self.hidden_run = 0 if in_catalog else self.hidden_run + 1
+        if self.hidden_run <= 1:
+            self.walls_at_loss = False
+        if self.hidden_run == onset_steps:
+            self.walls_at_loss = walls_hide()
 
 
 class Recorder:
@@ -238,12 +264,13 @@ class Recorder:
             boxes, valid, _ = catalog_of(one)
             slot = slots[i]
             state = vec.envs[i].unwrapped.sim_state()
+            in_catalog = any(slot_identity(boxes[k], state) == "target" for k in np.flatnonzero(valid > 0))
             if slot is None or slot >= len(valid) or valid[slot] <= 0:
-                who = "none"
-                shown = any(slot_identity(boxes[k], state) == "target" for k in np.flatnonzero(valid > 0))
+                who, shown = "none", in_catalog
             else:
                 who, shown = slot_identity(boxes[slot], state), True
             log.refer(who, shown)
+            log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps)
             if log.seed in self.video_seeds:
                 from lerobot_refertrack.perception.draw import draw_catalog
 
@@ -375,8 +402,9 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "max_distractor_run": log.max_distractor_run,
             "first_following_step": log.first_following_step,
         }
+        row["walls_at_loss"] = log.walls_at_loss
         row["failure"] = failure_kind(
-            f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps
+            f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps, log.walls_at_loss
         )
         rows.append(row)
     return rows

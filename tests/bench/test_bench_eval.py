@@ -20,8 +20,22 @@ def test_failure_kind_order():
     assert kind({"sr": 0.0, "end_reason": "collision"}, False, 50, 10) == "collision"
     assert kind({"sr": 0.0, "end_reason": "lost"}, False, 50, 10) == "never_acquired"
     assert kind({"sr": 0.0, "end_reason": "lost"}, True, 11, 10) == "identity_switch"
-    assert kind({"sr": 0.0, "end_reason": "lost"}, True, 10, 10) == "lost"  # 10 steps is not more than 10
-    assert kind({"sr": 0.0, "end_reason": "max_steps"}, True, 0, 10) == "lost"
+    assert kind({"sr": 0.0, "end_reason": "lost"}, True, 10, 10) == "lost_in_sight"  # 10 steps is not more than 10
+    assert kind({"sr": 0.0, "end_reason": "max_steps"}, True, 0, 10) == "lost_in_sight"
+    assert kind({"sr": 0.0, "end_reason": "lost"}, True, 0, 10, walls_at_loss=True) == "lost_behind_walls"
+
+
+def test_a_loss_is_behind_walls_when_they_hide_the_target_at_its_onset():
+    log = bench_eval.EpisodeLog(seed=0, instruction="x")
+    asked = []
+    walls = iter([True, False])
+    for in_catalog in [True, False, False, False, True, False, False, False]:
+        log.sight(in_catalog, lambda: asked.append(1) or next(walls), onset_steps=3)
+        if len(asked) == 1 and in_catalog is False and log.hidden_run == 3:
+            assert log.walls_at_loss  # the first stretch: walls at its third step
+    assert len(asked) == 2 and log.hidden_run == 3 and not log.walls_at_loss  # the last stretch: a clear line
+    log.sight(True, lambda: True, onset_steps=3)
+    assert log.hidden_run == 0 and not log.walls_at_loss
 
 
 def test_standard_error_and_episode_log():
@@ -57,7 +71,7 @@ def test_table_states_episodes_and_failures():
     ]
     table = bench_eval.results_table(rows, cfg)
     assert "| a | 50.0 ± 35.4 / 50.0 / 0.0 (n=2) |" in table
-    assert "| a | DT | 1 | 0 | 0 | 1 | 0 |" in table
+    assert "| a | DT | 1 | 0 | 0 | 1 | 0 | 0 |" in table
 
 
 def test_one_short_run_of_every_kind_of_method(tmp_path):

@@ -17,7 +17,8 @@ Each step:
    unless they close every way or make the path ``people_detour`` longer: people do not block the robot), its goal the
    point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the corner
    on a large turn; never nearer than ``chase_min``), the heading along the path leaning towards a target in line of
-   sight where the leaning heading is free for ``bias_clear``;
+   sight where the leaning heading is free for ``bias_clear``; with ``memory_s``, for that long after the target left
+   the frame, the path leads instead to where it was last seen, moved on along its velocity then;
 4. never faster towards the target than the robot can stop from before ``stop_distance``; back up, facing the
    target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining route walked at
    its top speed (``predict_positions``; not for a target that is not walking at a robot beyond
@@ -142,15 +143,16 @@ class OracleConfig:
     # Memory: for this long after the target left the frame, the out-of-sight path leads to where the robot last saw
     # it (moved on along the velocity it was last seen walking at, times memory_velocity), not to where the map has
     # it; then, or once there, the map's target again. Labels of the first hidden steps then follow from what the
-    # robot saw. 0: always the map's target.
+    # robot saw. 0: always the map's target; < 0: never (the expert never reads where a hidden target is).
     memory_s: float = 0.0
     memory_velocity: float = 1.0  # fraction of the last seen velocity the remembered point moves on at
+    straight_paths: bool = False  # plan every path as the straight line to its goal: no map (walls are met by contact)
 
     def __post_init__(self) -> None:
         if self.follow_distance <= 0 or self.lookahead <= 0 or self.path_spacing <= 0:
             raise ValueError(f"follow_distance, lookahead, path_spacing must be > 0, got {self}")
-        if self.memory_s < 0 or self.memory_velocity < 0:
-            raise ValueError(f"memory_s and memory_velocity must be >= 0, got {self.memory_s}, {self.memory_velocity}")
+        if self.memory_velocity < 0:
+            raise ValueError(f"memory_velocity must be >= 0, got {self.memory_velocity}")
         if self.backup_distance >= self.follow_distance:
             raise ValueError(
                 f"backup_distance ({self.backup_distance}) must be < follow_distance ({self.follow_distance})"
@@ -472,8 +474,8 @@ class OracleExpert:
 
     def remembered(self, state) -> np.ndarray | None:
         """Where the target was last seen in the frame, moved on along its velocity then, while ``memory_s`` after it
-        left the frame has not passed; None when the frame shows it, memory is off, or it has run out. Call once per
-        step (it counts the unseen steps)."""
+        left the frame has not passed (for ever with ``memory_s < 0``); None when the frame shows it, memory is off,
+        or it has run out. Call once per step (it counts the unseen steps)."""
         c, tgt = self.config, state.target
         if state.detections.target_index is not None:
             self._seen = (np.asarray(tgt.position, dtype=np.float64), np.asarray(tgt.velocity, dtype=np.float64))
@@ -481,11 +483,13 @@ class OracleExpert:
             return None
         self._unseen_steps += 1
         elapsed = self._unseen_steps * state.dt
-        if c.memory_s <= 0 or self._seen is None or elapsed > c.memory_s:
+        forever = c.memory_s < 0
+        if c.memory_s == 0 or self._seen is None or (elapsed > c.memory_s and not forever):
             return None
         position, velocity = self._seen
         point = position + velocity * c.memory_velocity * elapsed
-        if float(np.hypot(*(point - np.asarray(state.robot.position)))) <= c.follow_distance + c.goal_tolerance:
+        near = float(np.hypot(*(point - np.asarray(state.robot.position)))) <= c.follow_distance + c.goal_tolerance
+        if near and not forever:
             self._unseen_steps = int(math.ceil(c.memory_s / state.dt)) + 1  # there, and no sight: memory has run out
             return None
         return point
@@ -500,6 +504,8 @@ class OracleExpert:
         """A densified world path ``(M, 2)`` from the robot to ``goal_xy``, as ``plan_to_target``."""
         c, grid = self.config, state.grid
         tgt = np.asarray(goal_xy, dtype=np.float64)
+        if c.straight_paths:
+            return geo.densify(np.stack([np.asarray(state.robot.position, dtype=np.float64), tgt]), c.path_spacing)
         found: list[np.ndarray] = []
         # The distractors kept clear of, and the static grid alone (people do not block the robot): the first unless
         # the distractors close every way (a door) or make it more than people_detour longer.

@@ -110,8 +110,20 @@ def test_with_memory_the_hidden_target_is_sought_where_it_was_last_seen():
     ex.act(seen)
     ex.act(hidden)
     assert ex.last_info["goal"][0] > 2.5
-    with pytest.raises(ValueError, match="memory_s"):
-        OracleConfig(memory_s=-1.0)
+    ex = OracleExpert(replace(STILL, memory_s=-1.0, memory_velocity=0.0))  # never the map's target while hidden
+    ex.act(seen)
+    for _ in range(30):
+        ex.act(hidden)
+    assert ex.last_info["goal"][0] < 2.5
+    with pytest.raises(ValueError, match="memory_velocity"):
+        OracleConfig(memory_velocity=-1.0)
+
+
+def test_straight_paths_know_no_walls():
+    s = make_state([1.5, 3.0], 0.0, [3.5, 3.0], wall_x=2.5)
+    path = OracleExpert(OracleConfig(straight_paths=True)).plan_to_target(s)
+    assert np.allclose(path[:, 1], 3.0)  # through the wall, not round it
+    assert np.allclose(path[[0, -1]], [[1.5, 3.0], [3.5, 3.0]])
 
 
 def test_predicted_positions_walk_the_remaining_route_at_top_speed():

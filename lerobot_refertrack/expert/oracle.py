@@ -18,7 +18,8 @@ Each step:
    point nearest the target, ``follow_distance`` away or more, that sees it; a lookahead point on the path (the corner
    on a large turn; never nearer than ``chase_min``), the heading along the path leaning towards a target in line of
    sight where the leaning heading is free for ``bias_clear``; with ``memory_s``, for that long after the target left
-   the frame, the path leads instead to where it was last seen, moved on along its velocity then;
+   the frame, the path leads instead to where it was last seen, moved on along its velocity then; the planner knows
+   the whole map, or (``known_map``) only the walls the camera has shown, or none;
 4. never faster towards the target than the robot can stop from before ``stop_distance``; back up, facing the
    target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining route walked at
    its top speed (``predict_positions``; not for a target that is not walking at a robot beyond
@@ -47,6 +48,8 @@ import numpy as np
 from lerobot_refertrack.expert import geometry as geo
 from lerobot_refertrack.sim.metrics import visible_px_bounds
 from lerobot_refertrack.sim.scene import line_of_sight, path_length, wrap_angle
+
+KNOWN_MAPS = ("full", "seen", "view", "none")
 
 
 @dataclass
@@ -146,11 +149,22 @@ class OracleConfig:
     # robot saw. 0: always the map's target; < 0: never (the expert never reads where a hidden target is).
     memory_s: float = 0.0
     memory_velocity: float = 1.0  # fraction of the last seen velocity the remembered point moves on at
-    straight_paths: bool = False  # plan every path as the straight line to its goal: no map (walls are met by contact)
+    # What the path planner knows of the walls and furniture: "full" (the map), "seen" (the occupied cells the camera
+    # has shown this episode, the rest taken as free), "view" (those it shows now), "none" (no map: every path is the
+    # straight line to its goal; walls are met by contact).
+    known_map: str = "full"
+    view_fov_deg: float = 90.0  # the camera's horizontal field of view ("seen", "view"), as the sim's camera
+    view_range: float = 10.0  # m: cells farther than this are not seen
 
     def __post_init__(self) -> None:
         if self.follow_distance <= 0 or self.lookahead <= 0 or self.path_spacing <= 0:
             raise ValueError(f"follow_distance, lookahead, path_spacing must be > 0, got {self}")
+        if self.known_map not in KNOWN_MAPS:
+            raise ValueError(f"known_map must be one of {KNOWN_MAPS}, got {self.known_map!r}")
+        if not 0 < self.view_fov_deg <= 360 or self.view_range <= 0:
+            raise ValueError(
+                f"need 0 < view_fov_deg <= 360 and view_range > 0, got {self.view_fov_deg}, {self.view_range}"
+            )
         if self.memory_velocity < 0:
             raise ValueError(f"memory_velocity must be >= 0, got {self.memory_velocity}")
         if self.backup_distance >= self.follow_distance:
@@ -238,18 +252,48 @@ class OracleExpert:
         self._end_pursue = False  # the robot pursued last step where the pixels count (the keep bound applies)
         self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
         self._unstick = 0  # steps left of backing out of a wall contact
+        self._known: np.ndarray | None = (
+            None  # (rows, cols) bool: the occupied cells the planner knows ("seen", "view")
+        )
+        self._known_rev = 0  # changes whenever _known does (the inflated grid's cache key)
         self._seen: tuple[np.ndarray, np.ndarray] | None = None  # the target's (position, velocity) last in the frame
         self._unseen_steps = 0  # steps since then
         self.last_info: dict = {}
 
     def _static(self, state) -> np.ndarray:
-        """The inflated static grid, cached per episode (the grid object does not change)."""
-        key = id(state.grid.occupied)
+        """The inflated static grid the planner knows (``known_map``), cached while it does not change."""
+        key = (id(state.grid.occupied), self._known_rev)
         if key != self._static_key:
             r = (state.robot_radius + self.config.inflation_margin) / state.grid.resolution
-            self._static_blocked = geo.inflate(state.grid.occupied, r)
+            known = state.grid.occupied if self._known is None else self._known
+            self._static_blocked = geo.inflate(known, r)
             self._static_key = key
         return self._static_blocked
+
+    def reveal(self, state) -> None:
+        """With ``known_map`` "seen" or "view": adds the occupied cells the camera shows now (within ``view_range`` and
+        the field of view, no opaque cell on the ray before them) to the known map, or makes them the known map."""
+        c, grid = self.config, state.grid
+        if c.known_map not in ("seen", "view"):
+            return
+        p = np.asarray(state.robot.position, dtype=np.float64)
+        cells = np.argwhere(grid.occupied)  # (M, 2) row, col
+        centres = grid.cell_to_world(cells)  # (M, 2)
+        d = np.hypot(*(centres - p).T)  # (M,)
+        bearing = wrap_angle(np.arctan2(centres[:, 1] - p[1], centres[:, 0] - p[0]) - float(state.robot.yaw))  # (M,)
+        near = np.flatnonzero((d <= c.view_range) & (np.abs(bearing) <= math.radians(c.view_fov_deg) / 2))  # (K,)
+        samples = int(np.ceil(c.view_range / (0.5 * grid.resolution))) + 1
+        t = np.linspace(0.0, 1.0, samples)  # (S,)
+        rays = p[None, None] + t[None, :, None] * (centres[near] - p)[:, None]  # (K, S, 2)
+        rc = grid.world_to_cell(rays)  # (K, S, 2)
+        rc = np.clip(rc, 0, np.array(grid.occupied.shape) - 1)
+        opaque = grid.sight_blocked[rc[..., 0], rc[..., 1]]  # (K, S)
+        before = t[None] * d[near, None] < d[near, None] - 0.75 * grid.resolution  # (K, S): short of the cell itself
+        visible = near[~(opaque & before).any(1)]
+        known = np.zeros_like(grid.occupied) if self._known is None or c.known_map == "view" else self._known.copy()
+        known[cells[visible, 0], cells[visible, 1]] = True
+        if self._known is None or not np.array_equal(known, self._known):
+            self._known, self._known_rev = known, self._known_rev + 1
 
     def _blocked(self, state) -> np.ndarray:
         """The planning grid: inflated static obstacles and the distractors as discs (kept clear of, not walls)."""
@@ -504,7 +548,7 @@ class OracleExpert:
         """A densified world path ``(M, 2)`` from the robot to ``goal_xy``, as ``plan_to_target``."""
         c, grid = self.config, state.grid
         tgt = np.asarray(goal_xy, dtype=np.float64)
-        if c.straight_paths:
+        if c.known_map == "none":
             return geo.densify(np.stack([np.asarray(state.robot.position, dtype=np.float64), tgt]), c.path_spacing)
         found: list[np.ndarray] = []
         # The distractors kept clear of, and the static grid alone (people do not block the robot): the first unless
@@ -589,6 +633,7 @@ class OracleExpert:
         holonomic = (c.holonomic or (c.end_holonomic and end_phase)) and can_strafe
         slack = c.end_keep_slack if self._end_hold else 0.0
         shown = self.target_shown(state)
+        self.reveal(state)
         recall = self.remembered(state)  # (2,) or None: the out-of-sight path's goal from the last sighting
         # a robot pursuing on the pixels pursues on at fewer, until the target has arrived (then it must be shown)
         keep = self._end_pursue and not (c.arrived_no_keep and self.arrived(state))

@@ -119,11 +119,26 @@ def test_with_memory_the_hidden_target_is_sought_where_it_was_last_seen():
         OracleConfig(memory_velocity=-1.0)
 
 
-def test_straight_paths_know_no_walls():
-    s = make_state([1.5, 3.0], 0.0, [3.5, 3.0], wall_x=2.5)
-    path = OracleExpert(OracleConfig(straight_paths=True)).plan_to_target(s)
-    assert np.allclose(path[:, 1], 3.0)  # through the wall, not round it
-    assert np.allclose(path[[0, -1]], [[1.5, 3.0], [3.5, 3.0]])
+def test_the_planner_knows_only_the_walls_its_map_setting_gives():
+    facing = make_state([1.5, 3.0], 0.0, [3.5, 3.0], wall_x=2.5)  # the wall ahead, in view
+    away = make_state([1.5, 3.0], np.pi, [3.5, 3.0], wall_x=2.5)  # the camera turned from it
+
+    def crosses_wall(path):  # the straight way at y = 3 through the wall, not round it through a gap
+        return bool((np.abs(path[:, 1] - 3.0) < 0.3).all())
+
+    path = OracleExpert(OracleConfig(known_map="none")).plan_to_target(facing)
+    assert crosses_wall(path) and np.allclose(path[[0, -1]], [[1.5, 3.0], [3.5, 3.0]])
+    assert not crosses_wall(OracleExpert(OracleConfig()).plan_to_target(away))  # the full map
+    for known in ("seen", "view"):
+        ex = OracleExpert(OracleConfig(known_map=known))
+        ex.reveal(away)
+        assert crosses_wall(ex.plan_to_target(away))  # never shown: taken as free
+        ex.reveal(facing)
+        assert not crosses_wall(ex.plan_to_target(facing))
+        ex.reveal(away)  # "seen" keeps the wall once shown, "view" forgets it
+        assert crosses_wall(ex.plan_to_target(away)) == (known == "view")
+    with pytest.raises(ValueError, match="known_map"):
+        OracleConfig(known_map="partial")
 
 
 def test_predicted_positions_walk_the_remaining_route_at_top_speed():

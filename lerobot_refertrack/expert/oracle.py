@@ -19,7 +19,7 @@ Each step:
    on a large turn; never nearer than ``chase_min``), the heading along the path leaning towards a target in line of
    sight where the leaning heading is free for ``bias_clear``; with ``memory_s``, for that long after the target left
    the frame, the path leads instead to where it was last seen, moved on along its velocity then; the planner knows
-   the whole map, or (``known_map``) only the walls the camera has shown, or none;
+   the whole map, or (``known_map``) only the walls the camera has shown (over the last ``seen_s``), or none;
 4. never faster towards the target than the robot can stop from before ``stop_distance``; back up, facing the
    target, when it is within ``backup_distance`` now or will be within ``safety_s`` on its remaining route walked at
    its top speed (``predict_positions``; not for a target that is not walking at a robot beyond
@@ -49,7 +49,7 @@ from lerobot_refertrack.expert import geometry as geo
 from lerobot_refertrack.sim.metrics import visible_px_bounds
 from lerobot_refertrack.sim.scene import line_of_sight, path_length, wrap_angle
 
-KNOWN_MAPS = ("full", "seen", "view", "none")
+KNOWN_MAPS = ("full", "seen", "none")
 
 
 @dataclass
@@ -150,10 +150,11 @@ class OracleConfig:
     memory_s: float = 0.0
     memory_velocity: float = 1.0  # fraction of the last seen velocity the remembered point moves on at
     # What the path planner knows of the walls and furniture: "full" (the map), "seen" (the occupied cells the camera
-    # has shown this episode, the rest taken as free), "view" (those it shows now), "none" (no map: every path is the
-    # straight line to its goal; walls are met by contact).
+    # has shown over the last seen_s, the rest taken as free), "none" (no map: every path is the straight line to its
+    # goal; walls are met by contact).
     known_map: str = "full"
-    view_fov_deg: float = 90.0  # the camera's horizontal field of view ("seen", "view"), as the sim's camera
+    seen_s: float = -1.0  # s of frames whose walls "seen" knows: < 0 the whole episode, 0 the current frame only
+    view_fov_deg: float = 90.0  # the camera's horizontal field of view ("seen"), as the sim's camera
     view_range: float = 10.0  # m: cells farther than this are not seen
 
     def __post_init__(self) -> None:
@@ -252,9 +253,8 @@ class OracleExpert:
         self._end_pursue = False  # the robot pursued last step where the pixels count (the keep bound applies)
         self._stuck = 0  # steps in a row the robot commanded forward motion and did not move
         self._unstick = 0  # steps left of backing out of a wall contact
-        self._known: np.ndarray | None = (
-            None  # (rows, cols) bool: the occupied cells the planner knows ("seen", "view")
-        )
+        self._known: np.ndarray | None = None  # (rows, cols) bool: the occupied cells the planner knows ("seen")
+        self._shown: list[np.ndarray] = []  # (rows, cols) bool per frame: the cells shown, the last seen_s of frames
         self._known_rev = 0  # changes whenever _known does (the inflated grid's cache key)
         self._seen: tuple[np.ndarray, np.ndarray] | None = None  # the target's (position, velocity) last in the frame
         self._unseen_steps = 0  # steps since then
@@ -271,10 +271,10 @@ class OracleExpert:
         return self._static_blocked
 
     def reveal(self, state) -> None:
-        """With ``known_map`` "seen" or "view": adds the occupied cells the camera shows now (within ``view_range`` and
-        the field of view, no opaque cell on the ray before them) to the known map, or makes them the known map."""
+        """With ``known_map`` "seen": the occupied cells the camera shows now (within ``view_range`` and the field of
+        view, no opaque cell on the ray before them) join the known map, which holds those of the last ``seen_s``."""
         c, grid = self.config, state.grid
-        if c.known_map not in ("seen", "view"):
+        if c.known_map != "seen":
             return
         p = np.asarray(state.robot.position, dtype=np.float64)
         cells = np.argwhere(grid.occupied)  # (M, 2) row, col
@@ -290,8 +290,13 @@ class OracleExpert:
         opaque = grid.sight_blocked[rc[..., 0], rc[..., 1]]  # (K, S)
         before = t[None] * d[near, None] < d[near, None] - 0.75 * grid.resolution  # (K, S): short of the cell itself
         visible = near[~(opaque & before).any(1)]
-        known = np.zeros_like(grid.occupied) if self._known is None or c.known_map == "view" else self._known.copy()
-        known[cells[visible, 0], cells[visible, 1]] = True
+        shown = np.zeros_like(grid.occupied)
+        shown[cells[visible, 0], cells[visible, 1]] = True
+        if c.seen_s < 0:  # the whole episode: one running union
+            known = shown if self._known is None else self._known | shown
+        else:
+            self._shown = [*self._shown, shown][-(int(round(c.seen_s / state.dt)) + 1) :]
+            known = np.logical_or.reduce(self._shown)
         if self._known is None or not np.array_equal(known, self._known):
             self._known, self._known_rev = known, self._known_rev + 1
 

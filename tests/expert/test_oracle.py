@@ -129,14 +129,17 @@ def test_the_planner_knows_only_the_walls_its_map_setting_gives():
     path = OracleExpert(OracleConfig(known_map="none")).plan_to_target(facing)
     assert crosses_wall(path) and np.allclose(path[[0, -1]], [[1.5, 3.0], [3.5, 3.0]])
     assert not crosses_wall(OracleExpert(OracleConfig()).plan_to_target(away))  # the full map
-    for known in ("seen", "view"):
-        ex = OracleExpert(OracleConfig(known_map=known))
+    for seen_s, remembers in ((-1.0, True), (0.0, False), (0.1, True)):
+        ex = OracleExpert(OracleConfig(known_map="seen", seen_s=seen_s))
         ex.reveal(away)
         assert crosses_wall(ex.plan_to_target(away))  # never shown: taken as free
         ex.reveal(facing)
         assert not crosses_wall(ex.plan_to_target(facing))
-        ex.reveal(away)  # "seen" keeps the wall once shown, "view" forgets it
-        assert crosses_wall(ex.plan_to_target(away)) == (known == "view")
+        ex.reveal(away)  # the whole episode and the last 0.1 s (2 frames) keep the wall, the current frame alone not
+        assert crosses_wall(ex.plan_to_target(away)) != remembers
+        if seen_s > 0:
+            ex.reveal(away)  # two frames later the wall is forgotten too
+            assert crosses_wall(ex.plan_to_target(away))
     with pytest.raises(ValueError, match="known_map"):
         OracleConfig(known_map="partial")
 

@@ -253,6 +253,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--out", default="outputs/bench_boxbc")
     a = p.parse_args(argv)
+    try:
+        betas = tuple(float(b) for b in a.dagger_betas.split(","))
+    except ValueError:
+        p.error(f"--dagger-betas must be comma-separated probabilities, got {a.dagger_betas!r}")
     config = checked(
         p,
         lambda: BoxBCConfig(
@@ -262,7 +266,7 @@ def main(argv: list[str] | None = None) -> None:
             fit_steps=a.fit_steps,
             dagger_rounds=a.dagger_rounds,
             dagger_episodes=a.dagger_episodes,
-            dagger_betas=tuple(float(b) for b in a.dagger_betas.split(",")),
+            dagger_betas=betas,
         ),
     )
     oracle = checked(p, lambda: parse_overrides(a.oracle_set))

@@ -129,6 +129,8 @@ def test_the_controller_drives_unless_the_draw_picks_the_expert():
         (["--dataset", "/nonexistent"], "no meta/info.json"),
         (["--dataset", ".", "--history", "0"], "history"),
         (["--dataset", ".", "--splits", "XX"], "unknown splits"),
+        (["--dataset", ".", "--dagger-betas", "half"], "--dagger-betas"),
+        (["--dataset", ".", "--dagger-betas", "2"], "dagger_betas"),
     ],
 )
 def test_bad_arguments_exit_2(args, says, tmp_path, capsys):

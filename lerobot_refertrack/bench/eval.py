@@ -401,8 +401,8 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "none_target_shown": log.none_target_shown,
             "max_distractor_run": log.max_distractor_run,
             "first_following_step": log.first_following_step,
+            "walls_at_loss": log.walls_at_loss,
         }
-        row["walls_at_loss"] = log.walls_at_loss
         row["failure"] = failure_kind(
             f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps, log.walls_at_loss
         )

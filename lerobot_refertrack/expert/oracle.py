@@ -539,7 +539,7 @@ class OracleExpert:
         point = position + velocity * c.memory_velocity * elapsed
         near = float(np.hypot(*(point - np.asarray(state.robot.position)))) <= c.follow_distance + c.goal_tolerance
         if near and not forever:
-            self._unseen_steps = int(math.ceil(c.memory_s / state.dt)) + 1  # there, and no sight: memory has run out
+            self._seen = None  # there, and no sight: the memory is spent until the next sighting
             return None
         return point
 

@@ -110,7 +110,8 @@ _LOAD = textwrap.dedent(
     import sys, torch
     from lerobot.processor import PolicyProcessorPipeline
     from lerobot_refertrack.policy import RefertrackPolicy
-    folder, obs_file, out_file = sys.argv[1:4]
+    folder, obs_file, out_file, threads = sys.argv[1:5]
+    torch.set_num_threads(int(threads))  # the parent's: on AVX-512 CPUs 1 and 2 threads differ in the last bits
     policy = RefertrackPolicy.from_pretrained(folder)
     pre = PolicyProcessorPipeline.from_pretrained(folder, "policy_preprocessor.json")
     policy.reset()
@@ -152,7 +153,15 @@ def _save_and_reload_offline(policy, cfg, folder: Path, tmp: Path, on_saved=None
     empty.mkdir()
     env = {**os.environ, "HF_HOME": str(empty), "HF_HUB_OFFLINE": "1", "HF_LEROBOT_HOME": str(empty / "lerobot")}
     proc = subprocess.run(
-        [sys.executable, "-c", _LOAD, str(folder), str(tmp / "obs.pt"), str(tmp / "after.pt")],
+        [
+            sys.executable,
+            "-c",
+            _LOAD,
+            str(folder),
+            str(tmp / "obs.pt"),
+            str(tmp / "after.pt"),
+            str(torch.get_num_threads()),
+        ],
         env=env,
         capture_output=True,
         text=True,

@@ -1,8 +1,9 @@
 """``tvbi_boxes``: the FIFO of TVBI boxes holds the referred rows (default) or the batch's ground-truth target boxes.
 
-The default path is pinned by ``tvbi_default_actions.json``: the actions and slots of a seeded tiny policy streamed
-over a synthetic episode, captured with the code before the switch existed (``python tests/policy/test_tvbi_boxes.py``
-rewrites it; do so only when a change to the tiny model is meant to change its actions).
+The default path is pinned by ``tvbi_default_actions.json``: the actions (to 1e-5, across CPUs) and slots of a seeded
+tiny policy streamed over a synthetic episode, captured with the code before the switch existed
+(``python tests/policy/test_tvbi_boxes.py`` rewrites it; do so only when a change to the tiny model is meant to change
+its actions).
 """
 
 import json
@@ -65,11 +66,13 @@ def _default_run() -> tuple[torch.Tensor, torch.Tensor]:
     return acts, slots
 
 
-def test_default_actions_are_bit_identical_to_before_the_switch():
+def test_default_actions_are_those_from_before_the_switch():
     acts, slots = _default_run()
     golden = json.loads(GOLDEN.read_text())
     assert torch.equal(slots, torch.tensor(golden["slots"], dtype=slots.dtype))
-    assert torch.equal(acts, torch.tensor(golden["actions"], dtype=acts.dtype))
+    # bit-identical on the CPU that captured it; another CPU's kernels (AVX2 vs AVX-512) move the sums in the last
+    # bits (7e-7 on an AMD EPYC with AVX-512), while any change of behaviour moves actions by orders of magnitude more
+    torch.testing.assert_close(acts, torch.tensor(golden["actions"], dtype=acts.dtype), rtol=0.0, atol=1e-5)
 
 
 def test_the_switch_is_validated_and_defaults_to_the_referred_boxes():

@@ -7,8 +7,8 @@ the reader's custom transform set, ``datasets`` >= 4.4 builds a ``Column`` for t
 that was 68% of a row's load time, more than decoding its 8 video frames (README, training speed).
 
 Upstream LeRobot fixed this after 0.6.1 (huggingface/lerobot#2895: cached ``select_columns`` views, which fetch and
-transform only the queried column). :func:`install` applies the same reads to 0.6.x's reader, where the two methods
-have 0.6's signatures; on any other LeRobot it does nothing. The values are the same tensors
+transform only the queried column). :func:`install` replaces the two methods of 0.6.x's reader with the same reads; on
+any other LeRobot version it does nothing. The values are the same tensors
 (``tests/data/test_row_queries.py`` compares every key of real rows with the original methods). It runs when
 ``lerobot_refertrack`` is imported, so ``lerobot-train`` with our plugin uses it, dataloader workers included (they are
 forked from the patched process); ``REFERTRACK_ROW_QUERIES=lerobot`` keeps LeRobot's own reads.

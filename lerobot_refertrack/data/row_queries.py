@@ -26,13 +26,15 @@ LEROBOT_READS: dict = {}  # LeRobot's own two methods, kept by install() (the te
 
 
 def _column_view(reader, key: str):
-    """A single-column view of ``reader.hf_dataset`` (same transform), cached until the dataset is reloaded."""
+    """A single-column view of ``reader.hf_dataset`` (same transform), cached until the dataset is reloaded or its
+    transform is replaced (the view copies the format when it is made)."""
     views = reader.__dict__.setdefault("_refertrack_column_views", {})
     source = reader.hf_dataset
+    transform = source.format["format_kwargs"].get("transform")
     cached = views.get(key)
-    if cached is None or cached[0] is not source:
-        cached = views[key] = (source, source.select_columns(key))
-    return cached[1]
+    if cached is None or cached[0] is not source or cached[1] is not transform:
+        cached = views[key] = (source, transform, source.select_columns(key))
+    return cached[2]
 
 
 def _relative(reader, indices: list[int]) -> list[int]:

@@ -7,6 +7,7 @@
 #   make retrain                                     # the defaults below
 #   R=outputs/smoke NAV_EPISODES=4 QA_IMAGES=20 STEPS=20 DAGGER_ROUNDS=1 DAGGER_EPISODES=2 EVAL_EPISODES=2 \
 #     EPISODE_LENGTH=40 make retrain                 # a smoke run of every step in a few minutes
+#   R=outputs/retrain FIRST_ROUND=2 make retrain      # go on with a run stopped after DAgger round 1
 #
 # Each command is also printed before it runs, so the run's log is its own recipe.
 set -euo pipefail
@@ -38,6 +39,8 @@ EPISODE_LENGTH=${EPISODE_LENGTH:-300}
 DETECTOR=${DETECTOR:-sim}
 BATCH_SIZE=${BATCH_SIZE:-16}
 SAVE_FREQ=${SAVE_FREQ:-}              # checkpoint every this many steps (empty: only the last)
+FIRST_ROUND=${FIRST_ROUND:-0}         # 0: from nothing; k >= 1: go on with the run in $R from DAgger round k (its data,
+                                      # mixes and train0..train<k-1> stay as they are; round k's outputs are made anew)
 BASELINES=${BASELINES-zero,servo,ibvs,oracle}          # baselines of the results tables (empty: checkpoints only)
 INSTRUCTION_SETS=${INSTRUCTION_SETS-train heldout human}  # one table per set (empty: no evaluation)
 
@@ -54,15 +57,26 @@ train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
 }
 
 mkdir -p "$R"
+if [ "$FIRST_ROUND" -gt 0 ]; then
+  [ "$FIRST_ROUND" -le "$DAGGER_ROUNDS" ] || { echo "FIRST_ROUND=$FIRST_ROUND > DAGGER_ROUNDS=$DAGGER_ROUNDS" >&2; exit 2; }
+  for r in $(seq 0 $((FIRST_ROUND - 1))); do
+    [ -f "$(ckpt "$r")/model.safetensors" ] || { echo "FIRST_ROUND=$FIRST_ROUND needs $(ckpt "$r"): not found" >&2; exit 2; }
+  done
+  for r in $(seq "$FIRST_ROUND" "$DAGGER_ROUNDS"); do  # a stopped round's outputs would make its commands refuse
+    rm -rf "$R/dagger$r" "$R/dagger$r.parts" "$R/dagger${r}_agg" "$R/mix$r" "$R/train$r"
+  done
+else
 run "$BIN/refertrack-collect" --output "$R/nav" --num_episodes "$NAV_EPISODES" --image_size "$IMAGE_SIZE" \
     --num_slots "$NUM_SLOTS" --workers "$WORKERS" --action_noise "$NOISE" --start_yaw_offset_deg "$START_YAW" \
     "${cap[@]}" "${oracle[@]}"
 run "$BIN/refertrack-referqa" --output "$R/qa" --num_images "$QA_IMAGES" --image_size "$IMAGE_SIZE" --num_slots "$NUM_SLOTS"
 run "$BIN/refertrack-mix" --nav "$R/nav" --qa "$R/qa" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
 train 0 "$R/mix0" "$STEPS"
+fi
 
-nav="$R/nav"
-for r in $(seq 1 "$DAGGER_ROUNDS"); do
+first=$((FIRST_ROUND > 1 ? FIRST_ROUND : 1))
+nav="$R/nav"; [ "$first" -gt 1 ] && nav="$R/dagger$((first - 1))_agg"
+for r in $(seq "$first" "$DAGGER_ROUNDS"); do
   run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
       --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \
       --num_slots "$NUM_SLOTS" --expert_mix "$(beta "$r")" --workers "$WORKERS" --aggregate "$nav" \

@@ -28,7 +28,7 @@ ORACLE_SET=${ORACLE_SET-safety_s=0.1 predict_s=0.1 end_range=-1 feedforward=0}
 QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
 QA_PER_NAV=${QA_PER_NAV:-2.0}         # Refer-QA frames per navigation frame in the mix
 STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model
-DAGGER_ROUNDS=${DAGGER_ROUNDS:-2}
+DAGGER_ROUNDS=${DAGGER_ROUNDS:-3}   # round 7, checkpoints/refertrack_tiny_v4, ran three
 DAGGER_EPISODES=${DAGGER_EPISODES:-50}
 DAGGER_BETAS=${DAGGER_BETAS:-0.5,0.25,0}  # per round: P(a DAgger step executes the oracle, not the checkpoint)
 ROUND_STEPS=${ROUND_STEPS:-$STEPS}    # lerobot-train steps of each DAgger round

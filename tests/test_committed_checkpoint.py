@@ -8,7 +8,11 @@ import pytest
 from lerobot_refertrack.sim import evaluate
 
 ROOT = Path(__file__).parent.parent / "checkpoints"
-CKPTS = {"round0": ROOT / "refertrack_tiny_v2", "round4": ROOT / "refertrack_tiny_v3"}  # label in eval/episodes.jsonl
+CKPTS = {  # label in eval/episodes.jsonl
+    "round0": ROOT / "refertrack_tiny_v2",
+    "round4": ROOT / "refertrack_tiny_v3",
+    "r7_round3": ROOT / "refertrack_tiny_v4",
+}
 MAX_FOLDER_BYTES = 20 * 1024 * 1024  # issue 9: the checkpoints/ folder stays under 20 MB
 each = pytest.mark.parametrize("label", sorted(CKPTS))
 

@@ -56,6 +56,7 @@ def _groups(is_qa: np.ndarray, n_valid: np.ndarray, absent: np.ndarray, central:
         out[f"{kind}, >=2 valid slots, target present"] = m & (n_valid >= 2) & ~absent
         out[f"{kind}, >=2 valid, target is the most central"] = m & (n_valid >= 2) & ~absent & central
         out[f"{kind}, >=2 valid, target is not the most central"] = m & (n_valid >= 2) & ~absent & ~central
+        out[f"{kind}, >=4 valid slots, target present"] = m & (n_valid >= 4) & ~absent  # crowds
         out[f"{kind}, target absent"] = m & absent
     return out
 

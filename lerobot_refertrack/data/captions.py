@@ -20,6 +20,17 @@ def attribute_values(attributes: np.ndarray) -> dict[str, str]:
     return out
 
 
+# the attributes every caption of ``caption_from_attributes`` names (height is named only sometimes, build never):
+# two people who differ in one of these never share a caption
+CAPTIONED_ATTRIBUTES: tuple[str, ...] = ("top_color", "top_kind", "bottom_color", "bottom_kind", "headwear", "bag")
+
+
+def captioned_key(attributes: np.ndarray) -> tuple[int, ...]:
+    """The ``CAPTIONED_ATTRIBUTES`` ids of an ``(A,)`` attribute-id array, as a tuple (a caption's identity)."""
+    ids = np.asarray(attributes).reshape(-1)
+    return tuple(int(ids[schema.ATTRIBUTE_NAMES.index(n)]) for n in CAPTIONED_ATTRIBUTES)
+
+
 def article(word: str) -> str:
     """``an`` before a vowel sound (by its first letter), else ``a``."""
     return "an" if word[:1].lower() in "aeiou" else "a"

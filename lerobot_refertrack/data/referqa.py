@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.cli import ArgumentParser, checked
+from lerobot_refertrack.data.captions import CAPTIONED_ATTRIBUTES, captioned_key
 from lerobot_refertrack.data.dataset_io import prepare_output_root, publish, quiet_writer_logs
 from lerobot_refertrack.data.sources import PersonCrop, PersonSource
 
@@ -43,6 +44,13 @@ class ReferQAConfig:
     place_tries: int = 100  # random placements tried per person before the layout is redrawn
     layout_tries: int = 100  # layouts tried per image before the image is given up (an error)
     add_negative: bool = True  # add one caption of an absent person, answered <NO_EXIST>
+    # ours (the paper draws people at random): chance that an image's people, the absent one included, are near
+    # copies of one anchor person, each differing from it in 1..alike_max_diff captioned attributes and from each
+    # other in at least one, so the caption must be read whole (DT's distractors share attributes with the target).
+    # Needs a source with ``attributes_of`` (the simulator's).
+    alike_prob: float = 0.0
+    alike_max_diff: int = 2  # most captioned attributes (captions.CAPTIONED_ATTRIBUTES) an alike person changes
+    alike_tries: int = 20_000  # identities drawn per alike image before it is an error
     fps: int = 10  # the dataset's fps (the navigation data's, so both read alike)
     seed: int = 0  # seed of the whole synthesis; image i uses rng (seed, i)
     repo_id: str = "local/refertrack_referqa"  # LeRobot repo id written into the metadata
@@ -55,6 +63,13 @@ class ReferQAConfig:
             raise ValueError(f"persons_range max {hi} exceeds num_slots {self.num_slots}")
         if not 0 < self.scale_range[0] <= self.scale_range[1]:
             raise ValueError(f"scale_range must be (lo, hi) with 0 < lo <= hi, got {self.scale_range}")
+        if not 0.0 <= self.alike_prob <= 1.0:
+            raise ValueError(f"alike_prob must be in [0, 1], got {self.alike_prob}")
+        if not 1 <= self.alike_max_diff <= len(CAPTIONED_ATTRIBUTES):
+            raise ValueError(
+                f"alike_max_diff must be in [1, {len(CAPTIONED_ATTRIBUTES)}] (captioned attributes), "
+                f"got {self.alike_max_diff}"
+            )
 
 
 @dataclass
@@ -121,11 +136,8 @@ def paste(canvas: np.ndarray, crop: PersonCrop, box: np.ndarray) -> np.ndarray:
     return np.array([x1 + xs.min(), y1 + ys.min(), x1 + xs.max() + 1, y1 + ys.max() + 1], dtype=np.float64)
 
 
-def compose(source: PersonSource, rng: np.random.Generator, config: ReferQAConfig) -> Composite:
-    """One composite image with its questions (module docstring). Raises when no layout fits in the tries."""
-    c = config
-    n = int(rng.integers(c.persons_range[0], c.persons_range[1] + 1))
-    need = n + int(c.add_negative)
+def distinct_picks(source: PersonSource, need: int, rng: np.random.Generator) -> list[int]:
+    """``need`` person indices of distinct identities, drawn at random."""
     picks: list[int] = []
     seen_ids: set[int] = set()
     for _ in range(need * 50):
@@ -134,9 +146,47 @@ def compose(source: PersonSource, rng: np.random.Generator, config: ReferQAConfi
             picks.append(i)
             seen_ids.add(source.identity(i))
         if len(picks) == need:
-            break
-    if len(picks) < need:
-        raise ValueError(f"the source has fewer than {need} distinct identities; Refer-QA needs {need} per image")
+            return picks
+    raise ValueError(f"the source has fewer than {need} distinct identities; Refer-QA needs {need} per image")
+
+
+def alike_picks(source: PersonSource, need: int, rng: np.random.Generator, config: ReferQAConfig) -> list[int]:
+    """``need`` person indices: a random anchor, then people whose captioned attributes differ from the anchor's in
+    1..``alike_max_diff`` places and from every other pick's in at least one (no two share a caption)."""
+    if not hasattr(source, "attributes_of"):
+        raise ValueError(
+            f"alike_prob={config.alike_prob} needs a person source with attributes_of (the simulator's); "
+            f"{type(source).__name__} has captions only"
+        )
+    anchor = int(rng.integers(source.num_persons))
+    keys = [captioned_key(source.attributes_of(anchor))]
+    picks, seen_ids = [anchor], {source.identity(anchor)}
+    for _ in range(config.alike_tries):
+        if len(picks) == need:
+            return picks
+        i = int(rng.integers(source.num_persons))
+        key = captioned_key(source.attributes_of(i))
+        diff = sum(a != b for a, b in zip(key, keys[0]))
+        if 1 <= diff <= config.alike_max_diff and key not in keys and source.identity(i) not in seen_ids:
+            picks.append(i)
+            keys.append(key)
+            seen_ids.add(source.identity(i))
+    if len(picks) == need:
+        return picks
+    raise ValueError(
+        f"found {len(picks)} of {need} alike people in {config.alike_tries} draws (alike_max_diff="
+        f"{config.alike_max_diff}); raise alike_tries or alike_max_diff"
+    )
+
+
+def compose(source: PersonSource, rng: np.random.Generator, config: ReferQAConfig) -> Composite:
+    """One composite image with its questions (module docstring). Raises when no layout fits in the tries."""
+    c = config
+    n = int(rng.integers(c.persons_range[0], c.persons_range[1] + 1))
+    need = n + int(c.add_negative)
+    alike = c.alike_prob > 0 and rng.uniform() < c.alike_prob
+    picks = alike_picks(source, need, rng, c) if alike else distinct_picks(source, need, rng)
+    seen_ids = {source.identity(i) for i in picks}
     crops = [source.person(i, rng) for i in picks]
     if c.add_negative:  # the absent person's caption must not also describe someone present
         present = {crop.caption for crop in crops[:n]}
@@ -242,7 +292,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--image_size", type=int, default=ReferQAConfig.image_size, help="stored frame side (px)")
     p.add_argument("--num_slots", type=int, default=ReferQAConfig.num_slots, help="catalog rows K")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--repo_id", default=ReferQAConfig.repo_id)
+    d = ReferQAConfig
+    p.add_argument("--persons_range", type=int, nargs=2, default=d.persons_range, metavar=("LO", "HI"))
+    p.add_argument("--scale_range", type=float, nargs=2, default=d.scale_range, metavar=("LO", "HI"))
+    p.add_argument("--crowded_max_scale", type=float, default=d.crowded_max_scale, help="scale cap with 3+ people")
+    p.add_argument("--alike_prob", type=float, default=d.alike_prob, help="chance an image's people are alike")
+    p.add_argument(
+        "--alike_max_diff", type=int, default=d.alike_max_diff, help="captioned attributes an alike person changes"
+    )
+    p.add_argument("--repo_id", default=d.repo_id)
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset with the same schema")
     args = p.parse_args(argv)
     from lerobot_refertrack.sim.env import MIN_IMAGE_SIZE
@@ -254,7 +312,15 @@ def main(argv: list[str] | None = None) -> None:
     config = checked(
         p,
         lambda: ReferQAConfig(
-            num_slots=args.num_slots, image_size=args.image_size, seed=args.seed, repo_id=args.repo_id
+            num_slots=args.num_slots,
+            image_size=args.image_size,
+            seed=args.seed,
+            repo_id=args.repo_id,
+            persons_range=tuple(args.persons_range),
+            scale_range=tuple(args.scale_range),
+            crowded_max_scale=args.crowded_max_scale,
+            alike_prob=args.alike_prob,
+            alike_max_diff=args.alike_max_diff,
         ),
     )
     if args.synth_pedes:

@@ -61,6 +61,12 @@ class SimPersonSource:
     def identity(self, index: int) -> int:
         return int(index)
 
+    def attributes_of(self, index: int) -> np.ndarray:
+        """Person ``index``'s ``(A,)`` attribute ids, without rendering (the first draws of its look)."""
+        from lerobot_refertrack.sim.humans import sample_attributes
+
+        return attribute_ids(sample_attributes(np.random.default_rng([self.config.seed, int(index), 7])))
+
     def person(self, index: int, rng: np.random.Generator) -> PersonCrop:
         import mujoco
 
@@ -69,7 +75,7 @@ class SimPersonSource:
 
         c = self.config
         look = np.random.default_rng([c.seed, int(index), 7])  # the identity: same look every time
-        attrs = sample_attributes(look)
+        attrs = sample_attributes(look)  # the first draws of the look: attributes_of(index) repeats them
         skin = tuple(float(v) for v in SKIN_TONES[int(look.integers(len(SKIN_TONES)))])
         hair = tuple(float(v) for v in HAIR_COLORS[int(look.integers(len(HAIR_COLORS)))])
         accessory = tuple(float(v) for v in look.uniform(0.1, 0.9, 3))

@@ -65,6 +65,9 @@ class CollectConfig:
     # stay the expert's (0: the expert drives as it is)
     start_yaw_offset_deg: tuple[float, float] = (0.0, 0.0)  # variety: the robot starts turned this far (degrees,
     # either side) from facing the target, so that it is off-centre in the first frames (0, 0: as the val suites)
+    start_distance_m: tuple[float, float] = (1.6, 2.6)  # variety: the robot starts this far behind the target
+    # (metres; the val suites' range). Closer starts show the close-range frames where a policy that drove in too
+    # near must still refer and back up, which the expert, holding 1.2 m, rarely shows
     policy_path: str | None = None  # DAgger: this checkpoint drives and the oracle labels (refertrack-dagger)
     expert_mix: float = 0.0  # DAgger's beta: the probability that a step executes the expert instead of the policy
     policy_device: str = "cpu"  # torch device of the driving checkpoint
@@ -99,6 +102,14 @@ class CollectConfig:
         if self.keep not in ("success", "all"):
             raise ValueError(f"keep must be 'success' or 'all', got {self.keep!r}")
         check_start_yaw_offset(self.start_yaw_offset_deg)
+        from lerobot_refertrack.sim.metrics import MetricConfig
+
+        d = tuple(self.start_distance_m)
+        if len(d) != 2 or not MetricConfig().collision_distance_m < d[0] <= d[1]:
+            raise ValueError(
+                f"start_distance_m must be two metres LO <= HI with LO above the collision distance "
+                f"{MetricConfig().collision_distance_m} m, got {self.start_distance_m}"
+            )
         if len(self.action_noise) != 3 or any(not v >= 0 for v in self.action_noise):
             raise ValueError(f"action_noise must be three std >= 0 for [vx, vy, wz], got {self.action_noise}")
         if not 0.0 <= self.expert_mix <= 1.0:
@@ -140,6 +151,7 @@ def make_runner(config: CollectConfig) -> EpisodeRunner:
         config.max_episode_steps,
         driver=make_driver(config),
         start_yaw_offset_deg=config.start_yaw_offset_deg,
+        start_distance_m=config.start_distance_m,
     )
 
 
@@ -381,6 +393,12 @@ def add_variety_args(p: argparse.ArgumentParser) -> None:
         help="LO,HI: the robot starts turned LO-HI degrees (either side) from facing the target (off-centre starts)",
     )
     p.add_argument(
+        "--start_distance_m",
+        default="1.6,2.6",
+        help="LO,HI: the robot starts LO-HI metres behind the target (the val suites' 1.6-2.6; closer starts show "
+        "close-range frames)",
+    )
+    p.add_argument(
         "--oracle_set",
         nargs="*",
         default=[],
@@ -412,6 +430,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
         p.error(f"--mix must be three numbers STT:DT:AT, got {a.mix!r}")
     noise = parse_numbers(p, "--action_noise", a.action_noise, "vx,vy,wz")
     yaw = parse_numbers(p, "--start_yaw_offset_deg", a.start_yaw_offset_deg, "LO,HI degrees")
+    distance = parse_numbers(p, "--start_distance_m", a.start_distance_m, "LO,HI metres")
     oracle = checked(p, lambda: parse_overrides(a.oracle_set))
     shared = dict(
         output=a.output,
@@ -428,6 +447,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fields
         overwrite=a.overwrite,
         action_noise=noise,
         start_yaw_offset_deg=yaw,
+        start_distance_m=distance,
         oracle=oracle,
     )
     return checked(p, lambda: CollectConfig(**shared, **fields))

@@ -98,9 +98,11 @@ class EpisodeRunner:
         max_episode_steps: int | None = None,
         driver: Driver | None = None,
         start_yaw_offset_deg: tuple[float, float] = (0.0, 0.0),
+        start_distance_m: tuple[float, float] | None = None,
     ) -> None:
         self.image_size, self.num_slots, self.max_episode_steps = image_size, num_slots, max_episode_steps
         self.start_yaw_offset_deg = tuple(float(v) for v in start_yaw_offset_deg)  # off-centre starts (degrees)
+        self.start_distance_m = None if start_distance_m is None else tuple(float(v) for v in start_distance_m)
         self.driver = driver  # None: the expert's own command is executed
         base = detector or SimDetectorConfig()
         self.detector_config = SimDetectorConfig(
@@ -125,7 +127,10 @@ class EpisodeRunner:
             steps = MetricConfig().max_steps if self.max_episode_steps is None else self.max_episode_steps
             config = SimConfig(
                 metrics=MetricConfig(max_steps=steps),
-                episode=EpisodeConfig(start_yaw_offset_deg=self.start_yaw_offset_deg),
+                episode=EpisodeConfig(
+                    start_yaw_offset_deg=self.start_yaw_offset_deg,
+                    **({} if self.start_distance_m is None else {"start_distance_m": self.start_distance_m}),
+                ),
             )
             env = gym.make(
                 f"{GYM_NAMESPACE}/{split}",

@@ -99,6 +99,25 @@ def test_off_centre_starts_reach_the_env_and_are_validated():
         assert err.value.code == 2
 
 
+def test_close_starts_reach_the_env_and_put_the_robot_that_close():
+    from lerobot_refertrack.data.collect import make_runner
+
+    config = parse_args(["--start_distance_m", "0.7,0.9", "--image_size", "64", "--num_slots", "4"])
+    assert config.start_distance_m == (0.7, 0.9)
+    env, _ = make_runner(config)._env("STT")
+    assert env.unwrapped.cfg.episode.start_distance_m == (0.7, 0.9)
+    env.reset(seed=3)
+    state = env.unwrapped.sim_state()
+    d = float(np.hypot(*(state.target.position - state.robot.position)))
+    assert 0.7 - 1e-6 <= d <= 0.9 + 1e-6, d  # the val suites' range is 1.6-2.6 m
+    env.close()
+    assert make_runner(parse_args([]))._env("STT")[0].unwrapped.cfg.episode.start_distance_m == (1.6, 2.6)
+    for bad in ("0.9", "1.0,0.8", "0.3,0.9"):  # 0.3 m is inside the 0.5 m collision distance
+        with pytest.raises(SystemExit) as err:
+            parse_args(["--start_distance_m", bad])
+        assert err.value.code == 2
+
+
 def test_the_labelling_expert_takes_oracle_overrides(tmp_path):
     from lerobot_refertrack.data.collect import make_runner
 

@@ -436,10 +436,13 @@ def results_table(rows: list[dict], config: EvalConfig) -> str:
     lines += [
         "",
         f"Failures per method and split (episodes; identity switch = referring to a distractor for more than "
-        f"{config.switch_steps} consecutive steps):",
+        f"{config.switch_steps} consecutive steps; distractor steps = the share of all steps that referred to a "
+        f"distractor, in %):",
         "",
-        "| Method | Split | failed | " + " | ".join(k.replace("_", " ") for k in FAILURE_KINDS) + " |",
-        "|---|---|---|" + "---|" * len(FAILURE_KINDS),
+        "| Method | Split | failed | "
+        + " | ".join(k.replace("_", " ") for k in FAILURE_KINDS)
+        + " | distractor steps |",
+        "|---|---|---|" + "---|" * (len(FAILURE_KINDS) + 1),
     ]
     for m in methods:
         for s in splits:
@@ -447,7 +450,9 @@ def results_table(rows: list[dict], config: EvalConfig) -> str:
             if sel:
                 counts = [sum(r["failure"] == k for r in sel) for k in FAILURE_KINDS]
                 failed = sum(r["failure"] is not None for r in sel)
-                lines.append(f"| {m} | {s} | {failed} | " + " | ".join(str(c) for c in counts) + " |")
+                steps = sum(r.get("steps", 0) for r in sel)
+                share = f"{100.0 * sum(r.get('referred_distractor', 0) for r in sel) / steps:.1f}" if steps else "-"
+                lines.append(f"| {m} | {s} | {failed} | " + " | ".join(str(c) for c in counts) + f" | {share} |")
     return "\n".join(lines) + "\n"
 
 

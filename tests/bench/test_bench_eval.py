@@ -66,12 +66,13 @@ def test_bad_arguments_name_the_value(tmp_path):
 def test_table_states_episodes_and_failures():
     cfg = bench_eval.EvalConfig(splits=["DT"])
     rows = [
-        {"method": "a", "split": "DT", "sr": 1.0, "tr": 0.9, "cr": 0.0, "failure": None},
-        {"method": "a", "split": "DT", "sr": 0.0, "tr": 0.1, "cr": 0.0, "failure": "identity_switch"},
+        {"method": "a", "split": "DT", "sr": 1.0, "tr": 0.9, "cr": 0.0, "failure": None, "steps": 300},
+        {"method": "a", "split": "DT", "sr": 0.0, "tr": 0.1, "cr": 0.0, "failure": "identity_switch", "steps": 100},
     ]
+    rows[0]["referred_distractor"], rows[1]["referred_distractor"] = 10, 50
     table = bench_eval.results_table(rows, cfg)
     assert "| a | 50.0 ± 35.4 / 50.0 / 0.0 (n=2) |" in table
-    assert "| a | DT | 1 | 0 | 0 | 1 | 0 | 0 |" in table
+    assert "| a | DT | 1 | 0 | 0 | 1 | 0 | 0 | 15.0 |" in table  # 60 distractor steps of 400
 
 
 def test_one_short_run_of_every_kind_of_method(tmp_path):

@@ -195,6 +195,8 @@ class EpisodeLog:
     steps: int = 0
     referred_target: int = 0  # steps whose referred row is the target
     referred_distractor: int = 0  # steps whose referred row is another person
+    distractor_target_shown: int = 0  # of those, steps where a catalog row was the target (a confusion, not a
+    # substitution for a hidden target)
     referred_none: int = 0  # steps referring to <NO_EXIST>, a false positive or nothing
     none_target_shown: int = 0  # of those, steps where a catalog row was the target (a declined referral)
     distractor_run: int = 0  # the current run of distractor steps
@@ -211,6 +213,7 @@ class EpisodeLog:
             self.referred_target += 1
         elif who == "distractor":
             self.referred_distractor += 1
+            self.distractor_target_shown += int(target_shown)
         else:
             self.referred_none += 1
             self.none_target_shown += int(target_shown)
@@ -397,6 +400,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "steps": int(f["steps"]),
             "referred_target": log.referred_target,
             "referred_distractor": log.referred_distractor,
+            "distractor_target_shown": log.distractor_target_shown,
             "referred_none": log.referred_none,
             "none_target_shown": log.none_target_shown,
             "max_distractor_run": log.max_distractor_run,

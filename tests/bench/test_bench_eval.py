@@ -42,10 +42,12 @@ def test_standard_error_and_episode_log():
     assert bench_eval.sr_standard_error(BenchResult(50.0, 0, 0, 100)) == pytest.approx(5.0)
     assert bench_eval.sr_standard_error(BenchResult(100.0, 0, 0, 7)) == 0.0
     log = bench_eval.EpisodeLog(seed=0, instruction="x")
-    for who in ["target", "distractor", "distractor", "none", "distractor", "distractor", "distractor", "none"]:
-        log.refer(who, target_shown=who != "target")  # shown on every step but the first
+    whos = ["target", "distractor", "distractor", "none", "distractor", "distractor", "distractor", "none"]
+    for step, who in enumerate(whos):
+        log.refer(who, target_shown=step not in (0, 2))  # in the catalog on every step but the first and third
     assert (log.referred_target, log.referred_distractor, log.referred_none) == (1, 5, 2)
     assert log.none_target_shown == 2  # the two <NO_EXIST> steps with the target in the catalog
+    assert log.distractor_target_shown == 4  # a confusion on 4 steps; on step 2 the target was not there
     assert log.max_distractor_run == 3
 
 

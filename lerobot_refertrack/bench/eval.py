@@ -268,11 +268,8 @@ class Recorder:
             slot = slots[i]
             state = vec.envs[i].unwrapped.sim_state()
             in_catalog = any(slot_identity(boxes[k], state) == "target" for k in np.flatnonzero(valid > 0))
-            if slot is None or slot >= len(valid) or valid[slot] <= 0:
-                who, shown = "none", in_catalog
-            else:
-                who, shown = slot_identity(boxes[slot], state), True
-            log.refer(who, shown)
+            referred = slot is not None and slot < len(valid) and valid[slot] > 0
+            log.refer(slot_identity(boxes[slot], state) if referred else "none", in_catalog)
             log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps)
             if log.seed in self.video_seeds:
                 from lerobot_refertrack.perception.draw import draw_catalog

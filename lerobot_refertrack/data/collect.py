@@ -394,7 +394,7 @@ def add_variety_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--start_distance_m",
-        default="1.6,2.6",
+        default=",".join(f"{v:g}" for v in CollectConfig.start_distance_m),
         help="LO,HI: the robot starts LO-HI metres behind the target (the val suites' 1.6-2.6; closer starts show "
         "close-range frames)",
     )

@@ -129,7 +129,7 @@ class EpisodeRunner:
                 metrics=MetricConfig(max_steps=steps),
                 episode=EpisodeConfig(
                     start_yaw_offset_deg=self.start_yaw_offset_deg,
-                    **({} if self.start_distance_m is None else {"start_distance_m": self.start_distance_m}),
+                    start_distance_m=self.start_distance_m or EpisodeConfig.start_distance_m,
                 ),
             )
             env = gym.make(

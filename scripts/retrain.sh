@@ -25,7 +25,13 @@ START_YAW=${START_YAW:-0,25}          # degrees LO,HI: collection and DAgger sta
 # is the observable expert of round 6: nothing of the target's future route or end point, no feed-forward of its
 # velocity, so that the labels are a function of what the policy sees (README, round 6)
 ORACLE_SET=${ORACLE_SET-safety_s=0.1 predict_s=0.1 end_range=-1 feedforward=0}
-QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images
+QA_IMAGES=${QA_IMAGES:-2000}          # Refer-QA composite images (the paper's recipe)
+# Alike Refer-QA images: crowds of near copies of one person (README, "Identity and close range"), a second QA set
+# pooled with the first in every mix. 0: none (round 7's recipe)
+QA_ALIKE_IMAGES=${QA_ALIKE_IMAGES:-0}
+QA_ALIKE_ARGS=${QA_ALIKE_ARGS-"--persons_range 2 5 --scale_range 0.35 1.0 --crowded_max_scale 0.7 --alike_prob 0.7"}
+CLOSE_EPISODES=${CLOSE_EPISODES:-0}   # expert episodes that start close behind the target, merged into nav (0: none)
+CLOSE_START=${CLOSE_START:-0.7,1.1}   # metres LO,HI behind the target at their start
 QA_PER_NAV=${QA_PER_NAV:-2.0}         # Refer-QA frames per navigation frame in the mix
 STEPS=${STEPS:-1500}                  # lerobot-train steps of the first model
 DAGGER_ROUNDS=${DAGGER_ROUNDS:-3}   # round 7, checkpoints/refertrack_tiny_v4, ran three
@@ -48,6 +54,8 @@ run() { echo "+ $*" >&2; "$@"; }
 cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_STEPS")
 oracle=(); [ -n "$ORACLE_SET" ] && read -ra sets <<< "$ORACLE_SET" && oracle=(--oracle_set "${sets[@]}")
 ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
+nav0() { if [ "$CLOSE_EPISODES" -gt 0 ]; then echo "$R/nav_close"; else echo "$R/nav"; fi; }  # round 0's nav data
+qa=("$R/qa"); [ "$QA_ALIKE_IMAGES" -gt 0 ] && qa+=("$R/qa_alike")  # the QA roots every mix pools
 beta() { IFS=, read -ra b <<< "$DAGGER_BETAS"; echo "${b[$(($1 - 1))]:-${b[-1]}}"; }  # beta <round>
 train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
   local init=()  # fine-tune: the checkpoint's policy config and weights; the run's settings stay the config file's
@@ -69,20 +77,32 @@ else
 run "$BIN/refertrack-collect" --output "$R/nav" --num_episodes "$NAV_EPISODES" --image_size "$IMAGE_SIZE" \
     --num_slots "$NUM_SLOTS" --workers "$WORKERS" --action_noise "$NOISE" --start_yaw_offset_deg "$START_YAW" \
     "${cap[@]}" "${oracle[@]}"
+if [ "$CLOSE_EPISODES" -gt 0 ]; then  # seeds away from the nav collection's and the DAgger rounds'
+  run "$BIN/refertrack-collect" --output "$R/close" --num_episodes "$CLOSE_EPISODES" --image_size "$IMAGE_SIZE" \
+      --num_slots "$NUM_SLOTS" --workers "$WORKERS" --seed_start 500000 --start_distance_m "$CLOSE_START" \
+      --action_noise "$NOISE" --start_yaw_offset_deg "$START_YAW" "${cap[@]}" "${oracle[@]}"
+  run "$BIN/lerobot-edit-dataset" --operation.type merge --operation.repo_ids "['local/nav', 'local/close']" \
+      --operation.roots "['$R/nav', '$R/close']" --new_repo_id local/nav_close --new_root "$R/nav_close"
+fi
 run "$BIN/refertrack-referqa" --output "$R/qa" --num_images "$QA_IMAGES" --image_size "$IMAGE_SIZE" --num_slots "$NUM_SLOTS"
-run "$BIN/refertrack-mix" --nav "$R/nav" --qa "$R/qa" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
+if [ "$QA_ALIKE_IMAGES" -gt 0 ]; then
+  read -ra alike <<< "$QA_ALIKE_ARGS"
+  run "$BIN/refertrack-referqa" --output "$R/qa_alike" --num_images "$QA_ALIKE_IMAGES" --image_size "$IMAGE_SIZE" \
+      --num_slots "$NUM_SLOTS" --seed 77 "${alike[@]}"
+fi
+run "$BIN/refertrack-mix" --nav "$(nav0)" --qa "${qa[@]}" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
 train 0 "$R/mix0" "$STEPS"
 fi
 
 first=$((FIRST_ROUND > 1 ? FIRST_ROUND : 1))
-nav="$R/nav"; [ "$first" -gt 1 ] && nav="$R/dagger$((first - 1))_agg"
+nav="$(nav0)"; [ "$first" -gt 1 ] && nav="$R/dagger$((first - 1))_agg"
 for r in $(seq "$first" "$DAGGER_ROUNDS"); do
   run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
       --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \
       --num_slots "$NUM_SLOTS" --expert_mix "$(beta "$r")" --workers "$WORKERS" --aggregate "$nav" \
       --start_yaw_offset_deg "$START_YAW" "${cap[@]}" "${oracle[@]}"
   nav="$R/dagger${r}_agg"
-  run "$BIN/refertrack-mix" --nav "$nav" --qa "$R/qa" --output "$R/mix$r" --qa_per_nav "$QA_PER_NAV"
+  run "$BIN/refertrack-mix" --nav "$nav" --qa "${qa[@]}" --output "$R/mix$r" --qa_per_nav "$QA_PER_NAV"
   init=""; [ "$ROUND_INIT" = last ] && init="$(ckpt $((r - 1)))"
   train "$r" "$R/mix$r" "$ROUND_STEPS" "$init"
 done

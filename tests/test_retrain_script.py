@@ -12,7 +12,14 @@ import subprocess
 from pathlib import Path
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "retrain.sh"
-TOOLS = ("refertrack-collect", "refertrack-referqa", "refertrack-mix", "lerobot-train", "python")
+TOOLS = (
+    "refertrack-collect",
+    "refertrack-referqa",
+    "refertrack-mix",
+    "lerobot-train",
+    "lerobot-edit-dataset",
+    "python",
+)
 # A stand-in that logs its name and arguments; lerobot-train also leaves the checkpoint the next round reads.
 STAND_IN = """#!/usr/bin/env bash
 echo "$(basename "$0") $*" >> "$LOG"
@@ -52,6 +59,25 @@ def test_from_nothing_runs_data_first_then_each_round_on_the_last_checkpoint(tmp
     run = tmp_path / "run"
     assert f"--aggregate {run}/nav " in cmds[4] and f"--aggregate {run}/dagger1_agg " in cmds[7]
     assert f"--policy.path={run}/train1/checkpoints/last/pretrained_model" in cmds[9]
+
+
+def test_close_starts_and_alike_qa_reach_every_mix(tmp_path: Path) -> None:
+    proc, cmds = _retrain(tmp_path, DAGGER_ROUNDS="1", INSTRUCTION_SETS="", CLOSE_EPISODES="6", QA_ALIKE_IMAGES="9")
+    assert proc.returncode == 0, proc.stderr
+    assert _tools(cmds) == [
+        "refertrack-collect", "refertrack-collect", "lerobot-edit-dataset", "refertrack-referqa", "refertrack-referqa",
+        "refertrack-mix", "lerobot-train", "python dagger", "refertrack-mix", "lerobot-train",
+    ]  # fmt: skip
+    run = tmp_path / "run"
+    assert f"--output {run}/close --num_episodes 6 " in cmds[1] and "--start_distance_m 0.7,1.1 " in cmds[1]
+    assert (
+        f"--operation.roots ['{run}/nav', '{run}/close'] --new_repo_id local/nav_close --new_root {run}/nav_close"
+        in cmds[2]
+    )
+    assert f"--output {run}/qa_alike --num_images 9 " in cmds[4] and "--alike_prob 0.7" in cmds[4]
+    assert f"--nav {run}/nav_close --qa {run}/qa {run}/qa_alike --output {run}/mix0 " in cmds[5]
+    assert f"--aggregate {run}/nav_close " in cmds[7]
+    assert f"--nav {run}/dagger1_agg --qa {run}/qa {run}/qa_alike --output {run}/mix1 " in cmds[8]
 
 
 def test_first_round_goes_on_from_the_run_on_disk(tmp_path: Path) -> None:

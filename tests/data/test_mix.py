@@ -119,3 +119,32 @@ def test_mix_with_whole_qa_passes_merges_the_qa_dataset_as_is(roots):
     copy2 = ds[nav_frames + len(qa_ds)]
     assert copy2["task"] == qa_ds[0]["task"]
     assert torch.allclose(copy2[schema.IMAGE_KEY], qa_ds[0][schema.IMAGE_KEY], atol=1e-6)
+
+
+def test_mix_pools_several_qa_roots_in_proportion(roots):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    nav, qa, out, _ = roots
+    qa2 = out.parent / "qa_second"
+    write_referqa(SynthPedesSource(out.parent / "sp"), qa2, 3, ReferQAConfig(num_slots=K, image_size=SIZE, seed=5))
+    len1, len2 = len(LeRobotDataset("local/qa", root=qa)), len(LeRobotDataset("local/qa2", root=qa2))
+    nav_frames = len(LeRobotDataset("local/nav", root=nav))
+    out3 = out.parent / "mix_pooled"
+    summary = mix(
+        MixConfig(nav=str(nav), qa=[str(qa), str(qa2)], output=str(out3), qa_per_nav=(len1 + len2) / nav_frames)
+    )
+    assert summary["qa_roots"] == [str(qa), str(qa2)] and summary["qa_episodes_available"] == 6 + 3
+    assert summary["qa_frames"] == len1 + len2 and not summary["qa_repeated"]  # exactly one pass over the pool
+    ds = LeRobotDataset("local/mix3", root=out3)
+    qa_tasks = sorted(ds[i]["task"] for i in range(nav_frames, len(ds)))
+    pool_tasks = [
+        LeRobotDataset(f"local/{r.name}", root=r)[i]["task"]
+        for r in (qa, qa2)
+        for i in range(len1 if r == qa else len2)
+    ]
+    assert qa_tasks == sorted(pool_tasks)  # every question of both roots, once
+    assert not any("mix_pooled_qa" in p.name for p in out.parent.iterdir())  # the pool is staged, then removed
+    with pytest.raises(FileNotFoundError, match="missing_qa"):
+        mix(MixConfig(nav=str(nav), qa=[str(qa), str(out.parent / "missing_qa")], output=str(out.parent / "bad2")))
+    with pytest.raises(ValueError, match="at least one"):
+        MixConfig(nav=str(nav), qa=[], output=str(out.parent / "bad3"))

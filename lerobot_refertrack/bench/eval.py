@@ -4,9 +4,9 @@ Methods are checkpoints (a saved refertrack policy directory, optionally ``label
 (``zero``, ``servo``, ``ibvs``, ``oracle``: ``lerobot_refertrack.baselines``). A checkpoint spelled ``path@gtbox``
 (``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes": the env exposes the target's catalog
 box and the policy feeds it back as TVBI instead of the row it referred to (``RefertrackConfig.tvbi_boxes``).
-``path@command_horizon=4``, ``path@fallback_stop=false`` and ``path@fallback_turn_rate=1.0`` set those
-evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``); suffixes combine
-(``path@gtbox@command_horizon=4``).
+``path@command_horizon=4``, ``path@fallback_stop=false``, ``path@fallback_turn_rate=1.0`` and
+``path@refer_track_bonus=2`` set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
+suffixes combine (``path@gtbox@command_horizon=4``).
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
 own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
 against the ground-truth boxes of the frame). One output folder receives:
@@ -50,6 +50,7 @@ EVAL_SWITCHES = {
     "command_horizon": int,
     "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()],
     "fallback_turn_rate": float,
+    "refer_track_bonus": float,
 }
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost_behind_walls", "lost_in_sight")

@@ -248,6 +248,10 @@ class RefertrackConfig(PreTrainedConfig):
     # at this rate towards the side of the frame where it last referred to someone, instead of standing still (a
     # classical tracker's search); never referred yet: it stands still. 0 = the paper's stop.
     fallback_turn_rate: float = 0.0
+    # logit units (ours; evaluation and deployment only): added to the refer logit of the catalog row whose tracker
+    # id (observation.catalog.track_id, ByteTrack's) is the one this policy last referred to, kept through
+    # <NO_EXIST>: the referral sticks to a track unless the frame outweighs the bonus. 0 = the paper's argmax.
+    refer_track_bonus: float = 0.0
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -459,6 +463,8 @@ class RefertrackConfig(PreTrainedConfig):
                 f"command_horizon must be one of the waypoint steps >= 1 {[s for s in self.waypoint_steps if s >= 1]}, "
                 f"got {self.command_horizon}"
             )
+        if not self.refer_track_bonus >= 0:  # NaN too
+            raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
         if self.fallback_turn_rate < 0:
             raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
 

@@ -301,6 +301,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.memory.reset()
         self.last_output = {}
         self.last_seen_cx = None
+        self.last_track_id = None  # (B,) tracker id of the last referred person, -1 none yet (refer_track_bonus)
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -770,6 +771,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         if cfg.use_refer_cot:
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
+            logits = self._track_bonus(logits, batch, valid)
             slot = logits.argmax(-1)  # (B,)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
@@ -803,5 +805,19 @@ class RefertrackPolicy(PreTrainedPolicy):
         if schema.CATALOG_TRACK_ID_KEY in batch:  # the tracker id of the chosen person, -1 for <NO_EXIST>
             tid = batch[schema.CATALOG_TRACK_ID_KEY].to(dev).long().view(b, -1)
             tid = torch.cat([tid, tid.new_full((b, 1), -1)], dim=1)
-            self.last_output["track_id"] = tid[torch.arange(b, device=dev), slot]
+            chosen = tid[torch.arange(b, device=dev), slot]  # (B,)
+            self.last_output["track_id"] = chosen
+            if self.last_track_id is None or self.last_track_id.shape != chosen.shape:
+                self.last_track_id = torch.full_like(chosen, -1)
+            self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
+
+    def _track_bonus(self, logits: torch.Tensor, batch: dict, valid: torch.Tensor) -> torch.Tensor:
+        """(B, K+1) refer logits plus ``refer_track_bonus`` on the valid row holding the last referred tracker id."""
+        bonus = self.config.refer_track_bonus
+        if bonus == 0 or self.last_track_id is None or schema.CATALOG_TRACK_ID_KEY not in batch:
+            return logits
+        tid = batch[schema.CATALOG_TRACK_ID_KEY].to(logits.device).long().view(logits.shape[0], -1)  # (B, K)
+        last = self.last_track_id.to(logits.device)[:, None]  # (B, 1)
+        same = (tid == last) & (last >= 0) & (valid > 0)  # (B, K)
+        return logits + bonus * torch.cat([same, same.new_zeros(same.shape[0], 1)], dim=1).to(logits.dtype)

@@ -235,6 +235,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self._apply_stage()
         self.memory = StreamMemory(config.history_len - 1, keep_frames=config.recompute_history)
         self.last_seen_cx: torch.Tensor | None = None  # (B,) centre x in [0, 1] of the last referred box, NaN: none
+        self.last_track_id: torch.Tensor | None = None  # (B,) tracker id of the last referred person, -1: none yet
         self.last_output: dict[str, torch.Tensor] = {}
 
     # ------------------------------------------------------------------ precision, saving, loading
@@ -301,7 +302,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.memory.reset()
         self.last_output = {}
         self.last_seen_cx = None
-        self.last_track_id = None  # (B,) tracker id of the last referred person, -1 none yet (refer_track_bonus)
+        self.last_track_id = None
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:

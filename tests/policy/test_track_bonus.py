@@ -70,3 +70,11 @@ def test_an_invalid_row_never_wins_and_no_bonus_or_no_ids_is_the_plain_argmax():
 def test_a_negative_or_nan_bonus_is_refused(bonus):
     with pytest.raises(ValueError, match="refer_track_bonus must be >= 0"):
         tiny_config(refer_track_bonus=bonus)
+
+
+def test_a_policy_acts_before_any_reset_and_remembers_the_track():
+    torch.manual_seed(0)
+    policy = RefertrackPolicy(tiny_config(num_slots=K, history_len=H, num_waypoints=M, refer_track_bonus=2.0)).eval()
+    ep = episode(2, 1, B, K, n_valid=K)
+    policy.select_action(_obs(ep, 0, torch.ones(B, K)))  # no reset() first, as a server's first frame
+    assert torch.equal(policy.last_track_id, policy.last_output["track_id"])

@@ -54,7 +54,7 @@ run() { echo "+ $*" >&2; "$@"; }
 cap=(); [ -n "$MAX_EPISODE_STEPS" ] && cap=(--max_episode_steps "$MAX_EPISODE_STEPS")
 oracle=(); [ -n "$ORACLE_SET" ] && read -ra sets <<< "$ORACLE_SET" && oracle=(--oracle_set "${sets[@]}")
 ckpt() { echo "$R/train$1/checkpoints/last/pretrained_model"; }
-nav0() { if [ "$CLOSE_EPISODES" -gt 0 ]; then echo "$R/nav_close"; else echo "$R/nav"; fi; }  # round 0's nav data
+nav0="$R/nav"; [ "$CLOSE_EPISODES" -gt 0 ] && nav0="$R/nav_close"  # round 0's nav data
 qa=("$R/qa"); [ "$QA_ALIKE_IMAGES" -gt 0 ] && qa+=("$R/qa_alike")  # the QA roots every mix pools
 beta() { IFS=, read -ra b <<< "$DAGGER_BETAS"; echo "${b[$(($1 - 1))]:-${b[-1]}}"; }  # beta <round>
 train() {  # train <round> <mix root> <steps> [<checkpoint to start from>]
@@ -90,12 +90,12 @@ if [ "$QA_ALIKE_IMAGES" -gt 0 ]; then
   run "$BIN/refertrack-referqa" --output "$R/qa_alike" --num_images "$QA_ALIKE_IMAGES" --image_size "$IMAGE_SIZE" \
       --num_slots "$NUM_SLOTS" --seed 77 "${alike[@]}"
 fi
-run "$BIN/refertrack-mix" --nav "$(nav0)" --qa "${qa[@]}" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
+run "$BIN/refertrack-mix" --nav "$nav0" --qa "${qa[@]}" --output "$R/mix0" --qa_per_nav "$QA_PER_NAV"
 train 0 "$R/mix0" "$STEPS"
 fi
 
 first=$((FIRST_ROUND > 1 ? FIRST_ROUND : 1))
-nav="$(nav0)"; [ "$first" -gt 1 ] && nav="$R/dagger$((first - 1))_agg"
+nav="$nav0"; [ "$first" -gt 1 ] && nav="$R/dagger$((first - 1))_agg"
 for r in $(seq "$first" "$DAGGER_ROUNDS"); do
   run "$PY" -m lerobot_refertrack.data.dagger --policy_path "$(ckpt $((r - 1)))" --output "$R/dagger$r" \
       --num_episodes "$DAGGER_EPISODES" --seed_start $((100000 * r)) --image_size "$IMAGE_SIZE" \

@@ -743,6 +743,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         cat = cat.unsqueeze(0) if cat.dim() == 2 else cat  # an unbatched (K, 4) catalog
         valid = valid.unsqueeze(0) if valid.dim() == 1 else valid
         check_catalog(cat, valid, cfg.num_slots, schema.CATALOG_BOXES_KEY)
+        track_ids = batch.get(schema.CATALOG_TRACK_ID_KEY)  # (B, K) tracker ids, -1 for padding; None: no tracker
+        track_ids = None if track_ids is None else track_ids.to(dev).long().view(b, -1)
         ids, ids_mask = self._instruction(batch, b)
         self.memory.check_batch(b)
 
@@ -772,7 +774,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         if cfg.use_refer_cot:
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
-            logits = self._track_bonus(logits, batch, valid)
+            logits = self._track_bonus(logits, track_ids, valid)
             slot = logits.argmax(-1)  # (B,)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
@@ -803,9 +805,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
-        if schema.CATALOG_TRACK_ID_KEY in batch:  # the tracker id of the chosen person, -1 for <NO_EXIST>
-            tid = batch[schema.CATALOG_TRACK_ID_KEY].to(dev).long().view(b, -1)
-            tid = torch.cat([tid, tid.new_full((b, 1), -1)], dim=1)
+        if track_ids is not None:  # the tracker id of the chosen person, -1 for <NO_EXIST>
+            tid = torch.cat([track_ids, track_ids.new_full((b, 1), -1)], dim=1)  # (B, K+1)
             chosen = tid[torch.arange(b, device=dev), slot]  # (B,)
             self.last_output["track_id"] = chosen
             if self.last_track_id is None or self.last_track_id.shape != chosen.shape:
@@ -813,12 +814,11 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
 
-    def _track_bonus(self, logits: torch.Tensor, batch: dict, valid: torch.Tensor) -> torch.Tensor:
+    def _track_bonus(self, logits: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor) -> torch.Tensor:
         """(B, K+1) refer logits plus ``refer_track_bonus`` on the valid row holding the last referred tracker id."""
         bonus = self.config.refer_track_bonus
-        if bonus == 0 or self.last_track_id is None or schema.CATALOG_TRACK_ID_KEY not in batch:
+        if bonus == 0 or self.last_track_id is None or track_ids is None:
             return logits
-        tid = batch[schema.CATALOG_TRACK_ID_KEY].to(logits.device).long().view(logits.shape[0], -1)  # (B, K)
         last = self.last_track_id.to(logits.device)[:, None]  # (B, 1)
-        same = (tid == last) & (last >= 0) & (valid > 0)  # (B, K)
+        same = (track_ids == last) & (last >= 0) & (valid > 0)  # (B, K)
         return logits + bonus * torch.cat([same, same.new_zeros(same.shape[0], 1)], dim=1).to(logits.dtype)

@@ -6,7 +6,8 @@ Methods are checkpoints (a saved refertrack policy directory, optionally ``label
 box and the policy feeds it back as TVBI instead of the row it referred to (``RefertrackConfig.tvbi_boxes``).
 ``path@command_horizon=4``, ``path@fallback_stop=false``, ``path@fallback_turn_rate=1.0`` and
 ``path@refer_track_bonus=2`` set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
-suffixes combine (``path@gtbox@command_horizon=4``).
+suffixes combine (``path@gtbox@command_horizon=4``). ``path@refer_from=ground_truth`` is a diagnostic: the policy is
+handed the right referral every step (the env exposes the target's row), so its row measures the waypoint head alone.
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
 own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
 against the ground-truth boxes of the frame). One output folder receives:
@@ -51,6 +52,7 @@ EVAL_SWITCHES = {
     "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()],
     "fallback_turn_rate": float,
     "refer_track_bonus": float,
+    "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
 }
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost_behind_walls", "lost_in_sight")
@@ -344,6 +346,7 @@ class PolicyMethod:
         for key, value in (switches or {}).items():  # evaluation-only fields: no weight depends on them
             setattr(cfg, key, value)
         cfg.check_evaluation_fields()
+        self.needs_target_box = "ground_truth" in (tvbi_boxes, cfg.refer_from)  # the env must expose the target's row
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
         self.runner.reset()
@@ -373,7 +376,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
         phrasing="heldout" if config.instructions == "heldout" else "train",
         episode_length=config.episode_length,
         render_mode=None,
-        expose_target_box=isinstance(method, PolicyMethod) and method.tvbi_boxes == "ground_truth",
+        expose_target_box=isinstance(method, PolicyMethod) and method.needs_target_box,
     )
     vec = env_cfg.create_envs(config.batch_size)[env_cfg.type][0]
     bar = tqdm(total=config.n_episodes, desc=f"{method.name} {split}", unit="ep")

@@ -47,6 +47,7 @@ FRAME_PADDINGS = ("center", "corner")
 RESIZE_MODES = ("bicubic", "bilinear")
 HISTORY_BOX_PADDINGS = ("earliest", "zero")
 TVBI_BOXES = ("referred", "ground_truth")
+REFER_FROM = ("model", "ground_truth")  # RefertrackConfig.refer_from
 DINO_FAMILIES = ("dinov2", "dinov3")
 REFERENCE_WAYPOINT_STEPS = (0, 1, 2, 3, 5, 6, 7, 8)  # the reference keeps 8 of the 9 poses 0..8: origin, step 4 skipped
 
@@ -252,6 +253,10 @@ class RefertrackConfig(PreTrainedConfig):
     # id (observation.catalog.track_id, ByteTrack's) is the one this policy last referred to, kept through
     # <NO_EXIST>: the referral sticks to a track unless the frame outweighs the bonus. 0 = the paper's argmax.
     refer_track_bonus: float = 0.0
+    # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
+    # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
+    # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
+    refer_from: str = "model"
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -467,6 +472,10 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
         if self.fallback_turn_rate < 0:
             raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
+        if self.refer_from not in REFER_FROM:
+            raise ValueError(f"refer_from must be one of {list(REFER_FROM)}, got {self.refer_from!r}")
+        if self.refer_from == "ground_truth" and not self.use_refer_cot:
+            raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
 
     @property
     def num_commands(self) -> int:

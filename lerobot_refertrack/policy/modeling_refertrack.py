@@ -775,7 +775,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits = self._track_bonus(logits, track_ids, valid)
-            slot = logits.argmax(-1)  # (B,)
+            slot = self._true_slot(batch, cat, valid) if cfg.refer_from == "ground_truth" else logits.argmax(-1)  # (B,)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -813,6 +813,16 @@ class RefertrackPolicy(PreTrainedPolicy):
                 self.last_track_id = torch.full_like(chosen, -1)
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
+
+    def _true_slot(self, batch: dict, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B,) the valid catalog row equal to the batch's ground-truth target box, K (<NO_EXIST>) when that box is
+        zeros or in no row (``refer_from='ground_truth'``)."""
+        why, hint = "refer_from='ground_truth'", ": evt_track gives it with --env.expose_target_box=true"
+        b, k = cat.shape[0], self.config.num_slots
+        true = target_box_of(batch, b, schema.TARGET_BOX_KEY, why, hint).to(cat.device)  # (B, 4)
+        seen = true.abs().sum(-1, keepdim=True) > 0  # (B, 1)
+        same = (cat == true[:, None]).all(-1) & (valid > 0) & seen  # (B, K)
+        return torch.where(same.any(-1), same.float().argmax(-1), torch.full((b,), k, device=cat.device))
 
     def _track_bonus(self, logits: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor) -> torch.Tensor:
         """(B, K+1) refer logits plus ``refer_track_bonus`` on the valid row holding the last referred tracker id."""

@@ -1,0 +1,70 @@
+"""refer_from='ground_truth': select_action refers to the catalog row equal to observation.target.box (<NO_EXIST>
+when it is zeros), whatever the logits say, and its waypoints and TVBI follow that row; bad uses are refused."""
+
+import pytest
+import torch
+from refertrack_testlib import INSTRUCTIONS, episode, tiny_config
+
+from lerobot_refertrack import schema
+from lerobot_refertrack.bench.eval import parse_method_spec
+from lerobot_refertrack.policy import RefertrackPolicy
+
+B, K, H, M = 2, 4, 4, 4
+
+
+def _policy(refer_from: str) -> RefertrackPolicy:
+    torch.manual_seed(0)
+    policy = RefertrackPolicy(tiny_config(num_slots=K, history_len=H, num_waypoints=M, refer_from=refer_from))
+    policy.eval().reset()
+    return policy
+
+
+def _boxes(ep: dict, step: int) -> torch.Tensor:
+    """(B, K, 4) the step's catalog with every row a box (the empty rows moved off zero)."""
+    return ep["boxes"][step] + 0.3 * (ep["boxes"][step].abs().sum(-1, keepdim=True) == 0)
+
+
+def _obs(ep: dict, step: int, target_box: torch.Tensor | None) -> dict:
+    obs = {
+        schema.IMAGE_KEY: ep["images"][step],
+        schema.CATALOG_BOXES_KEY: _boxes(ep, step),
+        schema.CATALOG_VALID_KEY: torch.ones(B, K),
+        schema.STATE_KEY: ep["state"][step],
+        schema.TASK_KEY: INSTRUCTIONS,
+    }
+    if target_box is not None:
+        obs[schema.TARGET_BOX_KEY] = target_box
+    return obs
+
+
+def test_the_true_row_is_referred_and_drives_the_waypoints():
+    ep = episode(0, 2, B, K, n_valid=K)
+    plain = _policy("model")
+    plain.select_action(_obs(ep, 0, None))
+    wanted = (plain.last_output["slot"] + 1) % K  # (B,) a row the model did not pick
+    truth = _boxes(ep, 0)[torch.arange(B), wanted]  # (B, 4)
+    forced = _policy("ground_truth")
+    forced.select_action(_obs(ep, 0, truth))
+    assert torch.equal(forced.last_output["slot"], wanted)
+    assert torch.equal(forced.last_output["box"], truth)
+    assert torch.equal(forced.last_output["refer_logits"], plain.last_output["refer_logits"])  # same model
+    assert not torch.allclose(forced.last_output["waypoints"], plain.last_output["waypoints"])
+    forced.select_action(_obs(ep, 1, torch.zeros(B, 4)))  # the target is in no row: <NO_EXIST>
+    assert (forced.last_output["slot"] == K).all()
+
+
+def test_a_missing_target_box_or_no_refer_cot_is_refused():
+    ep = episode(1, 1, B, K, n_valid=K)
+    with pytest.raises(ValueError, match="expose_target_box"):
+        _policy("ground_truth").select_action(_obs(ep, 0, None))
+    with pytest.raises(ValueError, match="refer_from must be one of"):
+        tiny_config(refer_from="oracle")
+    with pytest.raises(ValueError, match="needs use_refer_cot"):
+        tiny_config(refer_from="ground_truth", use_refer_cot=False, use_tvbi=False)
+
+
+def test_the_bench_switch_names_the_row(tmp_path):
+    (tmp_path / "config.json").write_text("{}")
+    name, target, tvbi, switches = parse_method_spec(f"{tmp_path}@refer_from=ground_truth")
+    assert (target, tvbi, switches) == (str(tmp_path), "referred", {"refer_from": "ground_truth"})
+    assert name.endswith("_refer_fromground_truth")

@@ -101,7 +101,7 @@ def test_refertrack_eval_runs_the_ablation_and_feeds_the_env_box(ckpt, tmp_path,
 
 def test_bench_eval_runs_a_plain_and_a_gtbox_checkpoint(ckpt, tmp_path):
     cfg = bench_eval.EvalConfig(
-        methods=[f"plain={ckpt}", f"gt={ckpt}@gtbox"],
+        methods=[f"plain={ckpt}", f"gt={ckpt}@gtbox", f"ref={ckpt}@refer_from=ground_truth"],
         splits=["DT"],
         n_episodes=1,
         image_size=64,
@@ -112,8 +112,10 @@ def test_bench_eval_runs_a_plain_and_a_gtbox_checkpoint(ckpt, tmp_path):
         out=str(tmp_path / "out"),
     )
     assert bench_eval.make_method(f"gt={ckpt}@gtbox", "cpu").runner.policy.config.tvbi_boxes == "ground_truth"
-    rows = bench_eval.run(cfg)  # the gt method raises without the env's target box: running proves it was exposed
-    assert [r["method"] for r in rows] == ["plain", "gt"]
+    rows = bench_eval.run(cfg)  # gt and ref raise without the env's target box: running proves it was exposed
+    assert [r["method"] for r in rows] == ["plain", "gt", "ref"]
     assert all(1 <= r["steps"] <= 8 for r in rows)
+    ref = rows[-1]  # handed the target's row: it refers to the target whenever it is shown, never to anyone else
+    assert ref["referred_distractor"] == 0 and ref["none_target_shown"] == 0 and ref["referred_target"] > 0
     table = (Path(cfg.out) / "table.md").read_text()
-    assert "| plain |" in table and "| gt |" in table
+    assert "| plain |" in table and "| gt |" in table and "| ref |" in table

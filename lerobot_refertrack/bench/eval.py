@@ -346,7 +346,6 @@ class PolicyMethod:
         for key, value in (switches or {}).items():  # evaluation-only fields: no weight depends on them
             setattr(cfg, key, value)
         cfg.check_evaluation_fields()
-        self.needs_target_box = "ground_truth" in (tvbi_boxes, cfg.refer_from)  # the env must expose the target's row
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
         self.runner.reset()
@@ -376,7 +375,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
         phrasing="heldout" if config.instructions == "heldout" else "train",
         episode_length=config.episode_length,
         render_mode=None,
-        expose_target_box=isinstance(method, PolicyMethod) and method.needs_target_box,
+        expose_target_box=isinstance(method, PolicyMethod) and method.runner.policy.config.needs_target_box,
     )
     vec = env_cfg.create_envs(config.batch_size)[env_cfg.type][0]
     bar = tqdm(total=config.n_episodes, desc=f"{method.name} {split}", unit="ep")

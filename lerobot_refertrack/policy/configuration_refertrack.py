@@ -478,6 +478,11 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
 
     @property
+    def needs_target_box(self) -> bool:
+        """Whether select_action reads the env's observation.target.box (tvbi_boxes or refer_from 'ground_truth')."""
+        return "ground_truth" in (self.tvbi_boxes, self.refer_from)
+
+    @property
     def num_commands(self) -> int:
         """Commands integrated into the waypoint targets: the last waypoint's step."""
         return int(self.waypoint_steps[-1])

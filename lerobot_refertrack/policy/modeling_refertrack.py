@@ -745,6 +745,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         check_catalog(cat, valid, cfg.num_slots, schema.CATALOG_BOXES_KEY)
         track_ids = batch.get(schema.CATALOG_TRACK_ID_KEY)  # (B, K) tracker ids, -1 for padding; None: no tracker
         track_ids = None if track_ids is None else track_ids.to(dev).long().view(b, -1)
+        true_box = None  # (B, 4) the env's target row, read once for tvbi_boxes and refer_from 'ground_truth'
+        if cfg.needs_target_box:
+            why = "tvbi_boxes='ground_truth'" if cfg.tvbi_boxes == "ground_truth" else "refer_from='ground_truth'"
+            hint = ": evt_track gives it with --env.expose_target_box=true"
+            true_box = target_box_of(batch, b, schema.TARGET_BOX_KEY, why, hint).to(dev)
         ids, ids_mask = self._instruction(batch, b)
         self.memory.check_batch(b)
 
@@ -775,7 +780,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits = self._track_bonus(logits, track_ids, valid)
-            slot = self._true_slot(batch, cat, valid) if cfg.refer_from == "ground_truth" else logits.argmax(-1)  # (B,)
+            slot = self._true_slot(true_box, cat, valid) if cfg.refer_from == "ground_truth" else logits.argmax(-1)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -794,11 +799,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
             box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
-        if cfg.tvbi_boxes == "ground_truth":  # the ablation: the FIFO gets the target's true box, not the referred one
-            why, hint = "tvbi_boxes='ground_truth'", ": evt_track gives it with --env.expose_target_box=true"
-            fifo_box = target_box_of(batch, b, schema.TARGET_BOX_KEY, why, hint).to(dev)  # (B, 4)
-        else:
-            fifo_box = box  # (B, 4) the referred row, zeros for <NO_EXIST>
+        # the ablation "TVBI from ground-truth boxes": the FIFO gets the target's true box, not the referred row
+        fifo_box = true_box if cfg.tvbi_boxes == "ground_truth" else box  # (B, 4), zeros for not seen / <NO_EXIST>
         self.memory.push(coarse_now, fifo_box, images)
         cx = 0.5 * (box[:, 0] + box[:, 2])  # (B,) the referred box's centre x
         if self.last_seen_cx is None or self.last_seen_cx.shape != cx.shape:
@@ -814,12 +816,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
 
-    def _true_slot(self, batch: dict, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """(B,) the valid catalog row equal to the batch's ground-truth target box, K (<NO_EXIST>) when that box is
-        zeros or in no row (``refer_from='ground_truth'``)."""
-        why, hint = "refer_from='ground_truth'", ": evt_track gives it with --env.expose_target_box=true"
+    def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B,) the valid catalog row equal to the ground-truth target box ``true`` (B, 4), K (<NO_EXIST>) when that
+        box is zeros or in no row (``refer_from='ground_truth'``)."""
         b, k = cat.shape[0], self.config.num_slots
-        true = target_box_of(batch, b, schema.TARGET_BOX_KEY, why, hint).to(cat.device)  # (B, 4)
         seen = true.abs().sum(-1, keepdim=True) > 0  # (B, 1)
         same = (cat == true[:, None]).all(-1) & (valid > 0) & seen  # (B, K)
         return torch.where(same.any(-1), same.float().argmax(-1), torch.full((b,), k, device=cat.device))

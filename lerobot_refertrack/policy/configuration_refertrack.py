@@ -294,6 +294,12 @@ class RefertrackConfig(PreTrainedConfig):
         None  # "token" = LM-head logits over the K+1 slot tokens (paper); "pointer" = q.k scores [paper: "token"]
     )
     pointer_dim: int = 128  # query/key width of the pointer readout
+    # Pixel crops of the catalog (ours, off = (0, 0)): each box cut from the current frame's pixels at (h, w) by
+    # torchvision's roi_align, read by a small CNN, added to the box's RoI token (needs catalog_appearance="roi").
+    # The RoI token alone averages the 8 px cells of a 16x16 grid inside a box, so a red top over blue trousers and a
+    # blue top over red trousers pool to close features; the crop keeps the layout and the pixels.
+    roi_crop_hw: tuple[int, int] = (0, 0)
+    roi_crop_channels: tuple[int, ...] = (32, 64)  # the crop CNN's 3x3 convs (the last one strided by 2)
     aux_attribute_loss_weight: float | None = (
         None  # weight of the target-RoI attribute CE (needs catalog_appearance=roi) [paper: 0.0]
     )
@@ -435,6 +441,17 @@ class RefertrackConfig(PreTrainedConfig):
                 "aux_attribute_loss_weight > 0 needs catalog_appearance='roi' (the loss reads the target's RoI), "
                 f"got catalog_appearance={self.catalog_appearance!r}"
             )
+        crop = tuple(int(v) for v in self.roi_crop_hw)
+        if len(crop) != 2 or (crop != (0, 0) and min(crop) < 2):
+            raise ValueError(f"roi_crop_hw must be (h, w) >= 2 pixels each, or (0, 0) = off, got {self.roi_crop_hw}")
+        self.roi_crop_hw = crop
+        if crop != (0, 0) and self.catalog_appearance != "roi":
+            raise ValueError(
+                f"roi_crop_hw={crop} needs catalog_appearance='roi' (the crop feature is added to the box's RoI "
+                f"token), got catalog_appearance={self.catalog_appearance!r}"
+            )
+        if not self.roi_crop_channels or min(self.roi_crop_channels) < 1:
+            raise ValueError(f"roi_crop_channels must be >= 1 channels per conv, got {self.roi_crop_channels}")
         if self.vision_backbone == "cnn" and self.freeze_vision_encoders:
             raise ValueError("vision_backbone='cnn' has no pretrained weights: set freeze_vision_encoders=false")
 

@@ -351,6 +351,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         cat_boxes: torch.Tensor,  # (B, K, 4)
         cat_valid: torch.Tensor,  # (B, K)
         cur_fmap: torch.Tensor | None,  # (B, C, g, g); None with cached features (no RoI then)
+        cur_image: torch.Tensor | None,  # (B, 3, h, w) the current frame (its pixel crops); None with cached features
         image_hw: tuple[int, int],
         hist_coarse: torch.Tensor,  # (B, H-1, c, D)
         hist_boxes: torch.Tensor,  # (B, H-1, 4)
@@ -363,7 +364,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         roi = None
         if cfg.catalog_appearance == "roi":
             sq = boxes_to_square(cat_boxes, *image_hw, cfg.frame_padding)
-            roi = self.vision.roi_tokens(cur_fmap, sq)  # (B, K, D)
+            roi = self.vision.roi_tokens(cur_fmap, sq, cur_image, cat_boxes)  # (B, K, D)
             slot_box = slot_box + roi
         no_exist_box = None
         if cfg.catalog_null_box:  # the reference: invalid slots hold null_bbox_emb, <NO_EXIST> carries P_bbox(0)
@@ -613,12 +614,13 @@ class RefertrackPolicy(PreTrainedPolicy):
             cur_fine, window_coarse = self._cached_tokens(batch, b, t)  # (B, f, D), (B, T, c, D)
             hist_coarse = window_coarse[:, :-1].clone()
             hist_coarse[is_qa] = window_coarse[is_qa, -1:].expand(-1, t - 1, -1, -1)
-            cur_fmap, image_hw = None, (cfg.image_size, cfg.image_size)
+            cur_fmap, cur_image, image_hw = None, None, (cfg.image_size, cfg.image_size)
         else:
             images = self._window(batch, schema.IMAGE_KEY, 3).float()  # (B, T, 3, h, w)
             check_finite(images, schema.IMAGE_KEY)
             image_hw = tuple(images.shape[-2:])
-            cur_fmap = self.vision.encode(images[:, -1])  # (B, C, g, g)
+            cur_image = images[:, -1]  # (B, 3, h, w)
+            cur_fmap = self.vision.encode(cur_image)  # (B, C, g, g)
             hist_coarse = self.vision.coarse_tokens(cur_fmap).unsqueeze(1).repeat(1, t - 1, 1, 1)  # (B, T-1, c, D)
             nav = ~is_qa
             if nav.any() and t > 1:
@@ -652,6 +654,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             cat_all[:, -1],
             valid_all[:, -1],
             cur_fmap,
+            cur_image,
             image_hw,
             hist_coarse,
             hist_boxes,
@@ -769,6 +772,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             cat,
             valid,
             fmap,
+            images,
             tuple(images.shape[-2:]),
             hist_coarse,
             self.memory.history_boxes(cfg.history_box_padding),

@@ -17,6 +17,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torchvision.ops import roi_align
 
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
 
@@ -217,6 +218,43 @@ def roi_pool(fmap: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     return torch.einsum("nkyx,ncyx->nkc", w, fmap)
 
 
+class RoiCropEncoder(nn.Module):
+    """Pixel crops of the catalog boxes (ours, ``roi_crop_hw``): each box cut from the frame by torchvision's
+    ``roi_align`` at (h, w), then 3x3 conv-GroupNorm-GELU layers (the last strided by 2), flattened so the layout
+    stays (top over bottom), and a linear map to the model width. That map starts at zero, so a checkpoint without
+    crops fine-tunes from exactly its own outputs."""
+
+    def __init__(self, config: RefertrackConfig, d_model: int):
+        super().__init__()
+        self.crop_hw = tuple(config.roi_crop_hw)
+        layers, c_in = [], 3
+        chans = config.roi_crop_channels
+        for i, c_out in enumerate(chans):
+            stride = 2 if i == len(chans) - 1 else 1
+            layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), nn.GroupNorm(math.gcd(8, c_out), c_out)]
+            layers.append(nn.GELU())
+            c_in = c_out
+        self.net = nn.Sequential(*layers)
+        h, w = self.crop_hw
+        self.out = nn.Linear(c_in * ((h + 1) // 2) * ((w + 1) // 2), d_model)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+        self.mean, self.std = config.cnn_image_mean, config.cnn_image_std
+
+    def forward(self, images: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """images (N, 3, h, w) in [0, 1], boxes (N, K, 4) normalized xyxy of that frame -> (N, K, D); a zero-area box
+        (a padding row) gets a zero feature."""
+        n, k = boxes.shape[:2]
+        h, w = images.shape[-2:]
+        px = boxes.float() * boxes.new_tensor([w, h, w, h], dtype=torch.float32)  # (N, K, 4) pixels
+        idx = torch.arange(n, device=boxes.device, dtype=torch.float32).repeat_interleave(k)[:, None]  # (N*K, 1)
+        rois = torch.cat([idx, px.flatten(0, 1)], dim=1)  # (N*K, 5): frame index, x1, y1, x2, y2
+        crops = roi_align(images.float(), rois, self.crop_hw, spatial_scale=1.0, sampling_ratio=2, aligned=True)
+        feats = self.out(self.net((crops - self.mean) / self.std).flatten(1)).view(n, k, -1)  # (N, K, D)
+        area = (px[..., 2] - px[..., 0]).clamp(min=0) * (px[..., 3] - px[..., 1]).clamp(min=0)  # (N, K)
+        return feats * (area > 0).unsqueeze(-1).to(feats.dtype)
+
+
 def mlp2(d_in: int, d_out: int) -> nn.Sequential:
     """The 2-layer projector: LN, Linear, GELU, Linear."""
     return nn.Sequential(nn.LayerNorm(d_in), nn.Linear(d_in, d_out), nn.GELU(), nn.Linear(d_out, d_out))
@@ -235,6 +273,7 @@ class VisionTower(nn.Module):
         self.padding, self.resize = config.frame_padding, config.resize_mode
         self.projector = mlp2(self.encoder.out_dim, d_model)
         self.roi_projector = mlp2(self.encoder.out_dim, d_model) if config.catalog_appearance == "roi" else None
+        self.roi_crop = RoiCropEncoder(config, d_model) if tuple(config.roi_crop_hw) != (0, 0) else None
 
     def train(self, mode: bool = True) -> VisionTower:
         super().train(mode)
@@ -256,6 +295,17 @@ class VisionTower(nn.Module):
     def coarse_tokens(self, fmap: torch.Tensor) -> torch.Tensor:
         return self.projector(grid_pool(fmap, self.coarse_grid))  # (N, 4, D)
 
-    def roi_tokens(self, fmap: torch.Tensor, boxes_sq: torch.Tensor) -> torch.Tensor:
-        """boxes_sq (N, K, 4) normalized to the padded square -> (N, K, D)."""
-        return self.roi_projector(roi_pool(fmap, boxes_sq))
+    def roi_tokens(
+        self,
+        fmap: torch.Tensor,  # (N, C, g, g) the frame's feature grid
+        boxes_sq: torch.Tensor,  # (N, K, 4) normalized to the padded square
+        images: torch.Tensor | None = None,  # (N, 3, h, w) the frame, for the pixel crops (roi_crop_hw)
+        boxes: torch.Tensor | None = None,  # (N, K, 4) normalized to that frame
+    ) -> torch.Tensor:
+        """The catalog's RoI tokens (N, K, D): pooled grid features, plus the pixel crops' when configured."""
+        roi = self.roi_projector(roi_pool(fmap, boxes_sq))
+        if self.roi_crop is None:
+            return roi
+        if images is None or boxes is None:
+            raise ValueError("roi_crop_hw is set, so the RoI tokens need the frame's pixels and its boxes")
+        return roi + self.roi_crop(images, boxes)

@@ -128,7 +128,12 @@ def test_refer_bench_reads_the_checkpoint_and_the_dataset(trained, dataset_root)
         nav, qa = by[("nav", history)], by[("qa", history)]
         assert (nav["n"], qa["n"]) == (int((~is_qa).sum()), int(is_qa.sum()))
         assert nav["chance"] == pytest.approx(float((1.0 / (n_valid[~is_qa] + 1)).mean()))
-        assert all(0.0 <= r[c] <= 1.0 for r in rows for c in ("acc", "chance", "pred_no_exist"))
+        assert all(0.0 <= r[c] <= 1.0 for r in rows for c in ("acc", "chance", "pred_no_exist", "pred_central"))
+    for r in rows:  # a right answer is the central box where the target is it, and is not where it is not
+        if r["group"].endswith("target is the most central"):
+            assert r["pred_central"] >= r["acc"] - 1e-9
+        if r["group"].endswith("target is not the most central"):
+            assert r["pred_central"] + r["acc"] <= 1.0 + 1e-9
     assert format_rows(rows).count("\n") == len(rows) + 1
     with pytest.raises(ValueError, match="samples must be >= 1"):
         ReferBenchConfig(str(model_dir), str(dataset_root), samples=0)

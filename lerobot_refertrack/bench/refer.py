@@ -62,7 +62,9 @@ def _groups(is_qa: np.ndarray, n_valid: np.ndarray, absent: np.ndarray, central:
 
 
 def refer_table(cfg: ReferBenchConfig) -> list[dict]:
-    """Rows ``{group, history, n, acc, chance, pred_no_exist}``; groups with no frame are left out."""
+    """Rows ``{group, history, n, acc, chance, pred_no_exist, pred_central}``; groups with no frame are left out.
+    ``pred_central``: the share of frames where the model chose the most central valid box (position, not identity,
+    where the target is not that box)."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
@@ -89,7 +91,7 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     idx = rng.choice(len(ds), size=min(cfg.samples, len(ds)), replace=False)
     k = policy.config.num_slots
     records: dict[bool, list] = {True: [], False: []}  # history -> per frame (correct, n_valid, absent, is_qa,
-    # pred_absent, target_is_central)
+    # pred_absent, target_is_central, pred_is_central)
     with torch.no_grad():
         for start in tqdm(range(0, len(idx), cfg.batch_size), desc="refer", unit="batch"):
             batch = pre(torch.utils.data.default_collate([ds[int(j)] for j in idx[start : start + cfg.batch_size]]))
@@ -108,11 +110,12 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
                         out["is_qa"].tolist(),
                         (pred == k).tolist(),
                         (label == central).tolist(),
+                        (pred == central).tolist(),
                     )
                 )
     rows = []
     for history, recs in records.items():
-        correct, n_valid, absent, is_qa, pred_absent, central = (np.asarray(c) for c in zip(*recs))
+        correct, n_valid, absent, is_qa, pred_absent, central, pred_central = (np.asarray(c) for c in zip(*recs))
         for group, m in _groups(is_qa.astype(bool), n_valid, absent.astype(bool), central.astype(bool)).items():
             if m.any():
                 rows.append(
@@ -123,6 +126,7 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
                         "acc": float(correct[m].mean()),
                         "chance": float((1.0 / (n_valid[m] + 1)).mean()),
                         "pred_no_exist": float(pred_absent[m].mean()),
+                        "pred_central": float(pred_central[m].mean()),
                     }
                 )
     return rows
@@ -130,9 +134,10 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
 
 def format_rows(rows: list[dict]) -> str:
     """A Markdown table of ``refer_table``'s rows."""
-    lines = ["| frames | TVBI history | n | refer acc | chance | predicted <NO_EXIST> |", "|---|---|---|---|---|---|"]
+    head = "| frames | TVBI history | n | refer acc | chance | predicted <NO_EXIST> | predicted the most central box |"
+    lines = [head, "|---|---|---|---|---|---|---|"]
     for r in rows:
-        stats = " | ".join(f"{r[c]:.3f}" for c in ("acc", "chance", "pred_no_exist"))
+        stats = " | ".join(f"{r[c]:.3f}" for c in ("acc", "chance", "pred_no_exist", "pred_central"))
         lines.append(f"| {r['group']} | {r['history']} | {r['n']} | {stats} |")
     return "\n".join(lines)
 

@@ -351,11 +351,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         cat_boxes: torch.Tensor,  # (B, K, 4)
         cat_valid: torch.Tensor,  # (B, K)
         cur_fmap: torch.Tensor | None,  # (B, C, g, g); None with cached features (no RoI then)
-        cur_image: torch.Tensor | None,  # (B, 3, h, w) the current frame (its pixel crops); None with cached features
         image_hw: tuple[int, int],
         hist_coarse: torch.Tensor,  # (B, H-1, c, D)
         hist_boxes: torch.Tensor,  # (B, H-1, 4)
         cur_fine: torch.Tensor | None = None,  # (B, f, D) projected fine tokens; None = from cur_fmap
+        cur_image: torch.Tensor | None = None,  # (B, 3, h, w) the current frame, for the pixel crops (roi_crop_hw)
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Pass 1 embeddings (B, L, D), mask (B, L), and the slots' RoI tokens (B, K, D) or None."""
         cfg = self.config
@@ -654,11 +654,11 @@ class RefertrackPolicy(PreTrainedPolicy):
             cat_all[:, -1],
             valid_all[:, -1],
             cur_fmap,
-            cur_image,
             image_hw,
             hist_coarse,
             hist_boxes,
             cur_fine=cur_fine,
+            cur_image=cur_image,
         )
         slot_label = self._last(batch[schema.TARGET_SLOT_KEY], 1).view(b).long()  # (B,)
         if ((slot_label < 0) | (slot_label > cfg.num_slots)).any():
@@ -772,10 +772,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             cat,
             valid,
             fmap,
-            images,
             tuple(images.shape[-2:]),
             hist_coarse,
             self.memory.history_boxes(cfg.history_box_padding),
+            cur_image=images,
         )
         positions = self._positions(mask)
         k = cfg.num_slots

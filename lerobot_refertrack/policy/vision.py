@@ -231,8 +231,8 @@ class RoiCropEncoder(nn.Module):
         chans = config.roi_crop_channels
         for i, c_out in enumerate(chans):
             stride = 2 if i == len(chans) - 1 else 1
-            layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), nn.GroupNorm(math.gcd(8, c_out), c_out)]
-            layers.append(nn.GELU())
+            conv = nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1)
+            layers += [conv, nn.GroupNorm(math.gcd(8, c_out), c_out), nn.GELU()]
             c_in = c_out
         self.net = nn.Sequential(*layers)
         h, w = self.crop_hw

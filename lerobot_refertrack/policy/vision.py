@@ -77,21 +77,23 @@ def prepare_frames(images: torch.Tensor, size: int, padding: str = "corner", res
     return sq
 
 
+def conv_stack(channels: tuple[int, ...], strides: tuple[int, ...]) -> nn.Sequential:
+    """RGB in, then one 3x3 conv-GroupNorm-GELU layer per (channels, stride) pair."""
+    layers, c_in = [], 3
+    for c_out, stride in zip(channels, strides):
+        layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), nn.GroupNorm(math.gcd(8, c_out), c_out)]
+        layers.append(nn.GELU())
+        c_in = c_out
+    return nn.Sequential(*layers)
+
+
 class CnnEncoder(nn.Module):
     """Small CNN (ours, for the tiny from-scratch setup): conv-GroupNorm-GELU layers; 128 px -> 16x16 map."""
 
     def __init__(self, config: RefertrackConfig):
         super().__init__()
-        layers, c_in = [], 3
-        for c_out, stride in zip(config.cnn_channels, config.cnn_strides):
-            layers += [
-                nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1),
-                nn.GroupNorm(math.gcd(8, c_out), c_out),
-                nn.GELU(),
-            ]
-            c_in = c_out
-        self.net = nn.Sequential(*layers)
-        self.out_dim = c_in
+        self.net = conv_stack(config.cnn_channels, config.cnn_strides)
+        self.out_dim = config.cnn_channels[-1]
         self.mean, self.std = config.cnn_image_mean, config.cnn_image_std
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
@@ -227,16 +229,10 @@ class RoiCropEncoder(nn.Module):
     def __init__(self, config: RefertrackConfig, d_model: int):
         super().__init__()
         self.crop_hw = tuple(config.roi_crop_hw)
-        layers, c_in = [], 3
-        chans = config.roi_crop_channels
-        for i, c_out in enumerate(chans):
-            stride = 2 if i == len(chans) - 1 else 1
-            conv = nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1)
-            layers += [conv, nn.GroupNorm(math.gcd(8, c_out), c_out), nn.GELU()]
-            c_in = c_out
-        self.net = nn.Sequential(*layers)
+        chans = tuple(config.roi_crop_channels)
+        self.net = conv_stack(chans, (1,) * (len(chans) - 1) + (2,))
         h, w = self.crop_hw
-        self.out = nn.Linear(c_in * ((h + 1) // 2) * ((w + 1) // 2), d_model)
+        self.out = nn.Linear(chans[-1] * ((h + 1) // 2) * ((w + 1) // 2), d_model)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
         self.mean, self.std = config.cnn_image_mean, config.cnn_image_std

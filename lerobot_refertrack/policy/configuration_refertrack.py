@@ -264,6 +264,14 @@ class RefertrackConfig(PreTrainedConfig):
     )
     wrong_target_zero_frac: float = 0.5  # of the injected errors, the fraction that become zeros (<NO_EXIST>)
     wrong_target_max_iou: float = 0.5  # a "wrong" box must overlap the target's box less than this IoU
+    # Refer crops (ours; training, 0 = off): the share of navigation rows seen through a zoom window of side
+    # refer_crop_scale (fractions of the frame) aimed at a random person of the current catalog, every frame of the
+    # window and its boxes mapped into it (policy/augment.py), so the target need not be central; a box with less
+    # than refer_crop_min_visible of its width or height inside becomes padding. Those rows train the referral only
+    # (their waypoints were the expert's for the uncropped camera).
+    refer_crop_prob: float = 0.0
+    refer_crop_scale: tuple[float, float] = (0.6, 0.9)
+    refer_crop_min_visible: float = 0.5
 
     # --- reference arithmetic vs our earlier choices (reference in paper, ours in tiny) ---
     token_vocabulary: str | None = (
@@ -423,9 +431,10 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"coarse_grid must be in [1, fine_grid={self.fine_grid}], got {self.coarse_grid}")
         if self.dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {self.dt}")
-        for name in ("wrong_target_rate", "wrong_target_zero_frac", "history_dropout"):
+        for name in ("wrong_target_rate", "wrong_target_zero_frac", "history_dropout", "refer_crop_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        self._check_refer_crop()
         if len(self.waypoint_scale) != 3 or min(self.waypoint_scale) <= 0:
             raise ValueError(f"waypoint_scale must be 3 positive numbers (x, y, theta), got {self.waypoint_scale}")
         if len(self.cnn_channels) != len(self.cnn_strides):
@@ -454,6 +463,22 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"roi_crop_channels must be >= 1 channels per conv, got {self.roi_crop_channels}")
         if self.vision_backbone == "cnn" and self.freeze_vision_encoders:
             raise ValueError("vision_backbone='cnn' has no pretrained weights: set freeze_vision_encoders=false")
+
+    def _check_refer_crop(self) -> None:
+        scale = tuple(float(v) for v in self.refer_crop_scale)
+        if len(scale) != 2 or not 0.0 < scale[0] <= scale[1] <= 1.0:
+            raise ValueError(
+                f"refer_crop_scale must be (min, max) window sides with 0 < min <= max <= 1 (fractions of the "
+                f"frame), got {self.refer_crop_scale}"
+            )
+        self.refer_crop_scale = scale
+        if not 0.0 < self.refer_crop_min_visible <= 1.0:
+            raise ValueError(f"refer_crop_min_visible must be in (0, 1], got {self.refer_crop_min_visible}")
+        if self.refer_crop_prob > 0 and self.feature_cache:
+            raise ValueError(
+                f"refer_crop_prob={self.refer_crop_prob} crops the frames, and feature_cache={self.feature_cache!r} "
+                "holds no frames, only pooled features: set refer_crop_prob=0"
+            )
 
     def set_tvbi_boxes(self, value: str) -> None:
         """Sets ``tvbi_boxes``, validated: also the override of a loaded checkpoint (``refertrack-eval --tvbi-boxes``,

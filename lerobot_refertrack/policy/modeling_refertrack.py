@@ -27,6 +27,7 @@ from torch import nn
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy import bundle
+from lerobot_refertrack.policy.augment import refer_crop
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
 from lerobot_refertrack.policy.feature_cache import CACHED_COARSE_KEY, CACHED_FINE_KEY
 from lerobot_refertrack.policy.memory import StreamMemory, pad_with_earliest_box
@@ -495,7 +496,7 @@ class RefertrackPolicy(PreTrainedPolicy):
     def _forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         cfg = self.config
         out = self.predict_window(batch, teacher_slot=True)
-        nav = ~out["is_qa"]
+        nav = ~out["is_qa"] & ~out["cropped"]  # the rows with the expert's waypoints for what they show
         dev = out["waypoints"].device
         logs: dict[str, float] = {}
         loss = torch.zeros((), device=dev)
@@ -606,6 +607,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         is_qa = torch.zeros(b, dtype=torch.bool, device=dev)
         if schema.SAMPLE_IS_QA_KEY in batch:
             is_qa = self._last(batch[schema.SAMPLE_IS_QA_KEY], 1).view(b) > 0.5
+        slot_label = self._last(batch[schema.TARGET_SLOT_KEY], 1).view(b).long()  # (B,)
+        box_window = (
+            self._window(batch, schema.TARGET_BOX_KEY, 1).float() if schema.TARGET_BOX_KEY in batch else None
+        )  # (B, T, 4)
+        cropped = torch.zeros(b, dtype=torch.bool, device=dev)
 
         # A Refer-QA row's window shows one still image, so its history tokens are its current frame's coarse
         # tokens: its history frames are not encoded at all (most of a tiny training step is encoding history).
@@ -618,6 +624,18 @@ class RefertrackPolicy(PreTrainedPolicy):
         else:
             images = self._window(batch, schema.IMAGE_KEY, 3).float()  # (B, T, 3, h, w)
             check_finite(images, schema.IMAGE_KEY)
+            if self.training and cfg.refer_crop_prob > 0:
+                images, cat_all, valid_all, box_window, cropped = refer_crop(
+                    images,
+                    cat_all,
+                    valid_all,
+                    box_window,
+                    slot_label.clamp(0, cfg.num_slots),  # out-of-range labels fail below, with their message
+                    ~is_qa,
+                    cfg.refer_crop_prob,
+                    cfg.refer_crop_scale,
+                    cfg.refer_crop_min_visible,
+                )
             image_hw = tuple(images.shape[-2:])
             cur_image = images[:, -1]  # (B, 3, h, w)
             cur_fmap = self.vision.encode(cur_image)  # (B, C, g, g)
@@ -632,8 +650,8 @@ class RefertrackPolicy(PreTrainedPolicy):
 
         # history target boxes from the labels; padded frames (before the episode start) are "not seen", and so is
         # the whole history of a Refer-QA row (its "episode" is questions about one still image, not a track)
-        if schema.TARGET_BOX_KEY in batch:
-            hist_boxes = self._window(batch, schema.TARGET_BOX_KEY, 1).float()[:, :-1]  # (B, H-1, 4)
+        if box_window is not None:
+            hist_boxes = box_window[:, :-1]  # (B, H-1, 4)
             pad = batch.get(f"{schema.TARGET_BOX_KEY}_is_pad", batch.get(f"{schema.IMAGE_KEY}_is_pad"))
             if pad is not None:
                 hist_boxes = hist_boxes.masked_fill(pad[:, :-1].bool().unsqueeze(-1), 0.0)
@@ -660,7 +678,6 @@ class RefertrackPolicy(PreTrainedPolicy):
             cur_fine=cur_fine,
             cur_image=cur_image,
         )
-        slot_label = self._last(batch[schema.TARGET_SLOT_KEY], 1).view(b).long()  # (B,)
         if ((slot_label < 0) | (slot_label > cfg.num_slots)).any():
             raise ValueError(f"{schema.TARGET_SLOT_KEY} must be in [0, K={cfg.num_slots}], got {slot_label.tolist()}")
         bad = (slot_label < cfg.num_slots) & (
@@ -671,7 +688,7 @@ class RefertrackPolicy(PreTrainedPolicy):
                 f"{schema.TARGET_SLOT_KEY} points at an invalid (padding) catalog row: {slot_label[bad].tolist()}"
             )
         # the label also without Refer-CoT: the attribute loss reads the target's RoI row
-        result = {"is_qa": is_qa, "roi": roi, "slot_label": slot_label}
+        result = {"is_qa": is_qa, "cropped": cropped, "roi": roi, "slot_label": slot_label}
         state = self._state(batch, b, dev)
         if not cfg.use_refer_cot:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, self._positions(mask))

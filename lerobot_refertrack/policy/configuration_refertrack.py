@@ -308,6 +308,10 @@ class RefertrackConfig(PreTrainedConfig):
     # blue top over red trousers pool to close features; the crop keeps the layout and the pixels.
     roi_crop_hw: tuple[int, int] = (0, 0)
     roi_crop_channels: tuple[int, ...] = (32, 64)  # the crop CNN's 3x3 convs (the last one strided by 2)
+    # The track cue (ours, off): each catalog row's IoU, centre offset and height ratio with the latest seen TVBI
+    # history box, and that box's age, through a zero-initialised MLP added to the row's box token
+    # (policy/track_cue.py): the comparison a tracker's association makes, handed to the model per row.
+    track_cue: bool = False
     aux_attribute_loss_weight: float | None = (
         None  # weight of the target-RoI attribute CE (needs catalog_appearance=roi) [paper: 0.0]
     )
@@ -435,6 +439,8 @@ class RefertrackConfig(PreTrainedConfig):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         self._check_refer_crop()
+        if self.track_cue and not self.use_tvbi:
+            raise ValueError("track_cue=True needs use_tvbi=True: the cue compares the catalog with the TVBI boxes")
         if len(self.waypoint_scale) != 3 or min(self.waypoint_scale) <= 0:
             raise ValueError(f"waypoint_scale must be 3 positive numbers (x, y, theta), got {self.waypoint_scale}")
         if len(self.cnn_channels) != len(self.cnn_strides):

@@ -53,6 +53,7 @@ from lerobot_refertrack.policy.tokenizer import (
     slot_token,
     special_token_ids,
 )
+from lerobot_refertrack.policy.track_cue import TrackCue, box_iou
 from lerobot_refertrack.policy.validation import check_catalog, check_finite, target_box_of
 from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
 
@@ -153,15 +154,6 @@ def time_indices(h: int, mode: str, device: torch.device | None = None) -> torch
     return t if mode == "raw" else t / max(h - 1, 1)
 
 
-def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """IoU of xyxy boxes, broadcast over the leading dims: (..., 4), (..., 4) -> (...)."""
-    lt = torch.maximum(a[..., :2], b[..., :2])
-    rb = torch.minimum(a[..., 2:], b[..., 2:])
-    inter = (rb - lt).clamp(min=0).prod(-1)
-    area = lambda x: (x[..., 2:] - x[..., :2]).clamp(min=0).prod(-1)  # noqa: E731
-    return inter / (area(a) + area(b) - inter).clamp(min=1e-9)
-
-
 class FrameIndicator(nn.Module):
     """TVI: a learned base + MLP(sin, cos of the view angle) + MLP(time index in the window)."""
 
@@ -216,6 +208,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.p_state = indicator_mlp(3, d, config.indicator_mlp_norm)
         if config.answer_box:  # ours: the chosen row's box, added to the planner's input
             self.act_box = indicator_mlp(4, d, config.indicator_mlp_norm)
+        if config.track_cue:  # ours: each catalog row's match with the last referred box, added to its box token
+            self.track_cue = TrackCue(d)
         self.planner = PlannerHead(d, config.num_waypoints, tuple(config.waypoint_scale))
         self.layout = SequenceLayout(
             instr_len=config.max_instruction_tokens,
@@ -367,6 +361,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             sq = boxes_to_square(cat_boxes, *image_hw, cfg.frame_padding)
             roi = self.vision.roi_tokens(cur_fmap, sq, cur_image, cat_boxes)  # (B, K, D)
             slot_box = slot_box + roi
+        if cfg.track_cue:
+            slot_box = slot_box + self.track_cue(cat_boxes, cat_valid, hist_boxes)  # (B, K, D)
         no_exist_box = None
         if cfg.catalog_null_box:  # the reference: invalid slots hold null_bbox_emb, <NO_EXIST> carries P_bbox(0)
             slot_box = torch.where(cat_valid.unsqueeze(-1) > 0, slot_box, self.null_bbox_emb.float())

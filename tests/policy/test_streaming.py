@@ -37,16 +37,27 @@ def policy():
     return p.eval()
 
 
-@pytest.mark.parametrize("readout,ours", [("token", False), ("pointer", False), ("pointer", True)])
-def test_streaming_equals_batched_forward(readout, ours):
-    """ours: with the tiny preset's state_input and answer_box on."""
+@pytest.mark.parametrize(
+    "readout,ours,cue",
+    [("token", False, False), ("pointer", False, False), ("pointer", True, False), ("token", False, True)],
+)
+def test_streaming_equals_batched_forward(readout, ours, cue):
+    """ours: with the tiny preset's state_input and answer_box on; cue: with the track cue (off its zero start)."""
     torch.manual_seed(1)
     cfg = tiny_config(
-        num_slots=K, history_len=H, num_waypoints=M, refer_readout=readout, state_input=ours, answer_box=ours
+        num_slots=K,
+        history_len=H,
+        num_waypoints=M,
+        refer_readout=readout,
+        state_input=ours,
+        answer_box=ours,
+        track_cue=cue,
     )
     p = RefertrackPolicy(cfg).eval()
     with torch.no_grad():  # spread the slot-token rows so an untrained model's choices vary across steps
         p.llm.get_output_embeddings().weight[p.slot_vocab_ids] = 3 * torch.randn(K + 1, p.d_model)
+        if cue:
+            torch.nn.init.normal_(p.track_cue.mlp[2].weight, std=1.0)
     ep = episode(3, STEPS, B, K, n_valid=3)
     slots, wps, _ = _stream(p, ep)
     assert len(set(slots.flatten().tolist())) > 1  # the choices vary, so the FIFO boxes matter

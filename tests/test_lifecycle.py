@@ -132,8 +132,16 @@ def test_refer_bench_reads_the_checkpoint_and_the_dataset(trained, dataset_root)
     for r in rows:  # a right answer is the central box where the target is it, and is not where it is not
         if r["group"].endswith("target is the most central"):
             assert r["pred_central"] >= r["acc"] - 1e-9
-        if r["group"].endswith("target is not the most central"):
+        if r["group"].endswith("target is not the most central") or r["group"].split(", ")[-1].startswith("... of"):
             assert r["pred_central"] + r["acc"] <= 1.0 + 1e-9
+    for history in ("history", "no history"):  # the off-centre frames split by how the instruction names the target
+        parts = [
+            by.get((f"{k}, ... of which the target is {w}", history))
+            for k in ("nav", "qa")
+            for w in ("described", "the first seen")
+        ]
+        whole = [by.get((f"{k}, >=2 valid, target is not the most central", history)) for k in ("nav", "qa")]
+        assert sum(p["n"] for p in parts if p) == sum(w["n"] for w in whole if w)
     assert format_rows(rows).count("\n") == len(rows) + 1
     with pytest.raises(ValueError, match="samples must be >= 1"):
         ReferBenchConfig(str(model_dir), str(dataset_root), samples=0)

@@ -47,15 +47,21 @@ def most_central_slot(boxes: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return off.masked_fill(valid <= 0, float("inf")).argmin(-1)
 
 
-def _groups(is_qa: np.ndarray, n_valid: np.ndarray, absent: np.ndarray, central: np.ndarray) -> dict[str, np.ndarray]:
-    """Named boolean masks over the drawn frames (``central``: the target is the most central valid box)."""
+def _groups(
+    is_qa: np.ndarray, n_valid: np.ndarray, absent: np.ndarray, central: np.ndarray, first_seen: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Named boolean masks over the drawn frames (``central``: the target is the most central valid box;
+    ``first_seen``: the instruction names the target only as the first person seen, ``is_first_seen``)."""
     out = {}
     for kind, m in (("nav", ~is_qa), ("qa", is_qa)):
         out[kind] = m
         out[f"{kind}, 1 valid slot, target present"] = m & (n_valid == 1) & ~absent
         out[f"{kind}, >=2 valid slots, target present"] = m & (n_valid >= 2) & ~absent
         out[f"{kind}, >=2 valid, target is the most central"] = m & (n_valid >= 2) & ~absent & central
-        out[f"{kind}, >=2 valid, target is not the most central"] = m & (n_valid >= 2) & ~absent & ~central
+        off_centre = m & (n_valid >= 2) & ~absent & ~central
+        out[f"{kind}, >=2 valid, target is not the most central"] = off_centre
+        out[f"{kind}, ... of which the target is described"] = off_centre & ~first_seen
+        out[f"{kind}, ... of which the target is the first seen"] = off_centre & first_seen
         out[f"{kind}, >=4 valid slots, target present"] = m & (n_valid >= 4) & ~absent  # crowds
         out[f"{kind}, target absent"] = m & absent
     return out
@@ -70,6 +76,7 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_refertrack.policy.modeling_refertrack import RefertrackPolicy
+    from lerobot_refertrack.sim.instructions import is_first_seen
 
     policy = RefertrackPolicy.from_pretrained(cfg.policy_path)
     if not policy.config.use_refer_cot:
@@ -91,10 +98,12 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     idx = rng.choice(len(ds), size=min(cfg.samples, len(ds)), replace=False)
     k = policy.config.num_slots
     records: dict[bool, list] = {True: [], False: []}  # history -> per frame (correct, n_valid, absent, is_qa,
-    # pred_absent, target_is_central, pred_is_central)
+    # pred_absent, target_is_central, pred_is_central, first_seen)
     with torch.no_grad():
         for start in tqdm(range(0, len(idx), cfg.batch_size), desc="refer", unit="batch"):
-            batch = pre(torch.utils.data.default_collate([ds[int(j)] for j in idx[start : start + cfg.batch_size]]))
+            frames = [ds[int(j)] for j in idx[start : start + cfg.batch_size]]
+            first_seen = [is_first_seen(f[schema.TASK_KEY]) for f in frames]
+            batch = pre(torch.utils.data.default_collate(frames))
             valid = batch[schema.CATALOG_VALID_KEY][:, -1]  # (B, K)
             n_valid = valid.sum(-1).cpu()  # (B,)
             central = most_central_slot(batch[schema.CATALOG_BOXES_KEY][:, -1], valid).cpu()  # (B,)
@@ -111,12 +120,14 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
                         (pred == k).tolist(),
                         (label == central).tolist(),
                         (pred == central).tolist(),
+                        first_seen,
                     )
                 )
     rows = []
     for history, recs in records.items():
-        correct, n_valid, absent, is_qa, pred_absent, central, pred_central = (np.asarray(c) for c in zip(*recs))
-        for group, m in _groups(is_qa.astype(bool), n_valid, absent.astype(bool), central.astype(bool)).items():
+        correct, n_valid, absent, is_qa, pred_absent, central, pred_central, first = (np.asarray(c) for c in zip(*recs))
+        masks = _groups(is_qa.astype(bool), n_valid, absent.astype(bool), central.astype(bool), first.astype(bool))
+        for group, m in masks.items():
             if m.any():
                 rows.append(
                     {

@@ -148,6 +148,13 @@ def make_instruction(
     return text[0].upper() + text[1:]
 
 
+def is_first_seen(instruction: str) -> bool:
+    """Whether an instruction names its target only as the first person seen (the ambiguity split's kind, either
+    phrasing set), so that only the track, not the description, tells the target from look-alikes."""
+    text = instruction.lower()
+    return any(phrase in text for phrases in AMBIGUOUS.values() for phrase in phrases)
+
+
 def instruction_vocabulary() -> set[str]:
     """Every token (``tokenize``) that ``make_instruction`` can emit, over both phrasing sets."""
     words: set[str] = set()

@@ -51,6 +51,15 @@ def test_instructions_use_the_verbs_and_the_vocabulary():
         I.make_instruction(None, (), rng, "test")
 
 
+def test_first_seen_instructions_are_told_from_described_ones():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        attrs = {k: v[int(rng.integers(len(v)))] for k, v in ATTRIBUTES.items()}
+        for ph in I.PHRASINGS:
+            assert I.is_first_seen(I.make_instruction(None, (), rng, ph))
+            assert not I.is_first_seen(I.make_instruction(attrs, I.choose_named(attrs, rng), rng, ph))
+
+
 def test_heldout_phrasings_are_apart_from_training():
     assert not set(I.TEMPLATES["train"]) & set(I.TEMPLATES["heldout"])
     assert not set(I.AMBIGUOUS["train"]) & set(I.AMBIGUOUS["heldout"])

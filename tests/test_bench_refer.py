@@ -26,8 +26,11 @@ def test_groups_split_frames_by_catalog_case():
     n_valid = np.array([1, 4, 5, 4])
     absent = np.array([False, False, True, False])
     central = np.array([True, False, False, True])
-    g = _groups(is_qa, n_valid, absent, central)
+    first_seen = np.array([False, True, False, False])
+    g = _groups(is_qa, n_valid, absent, central, first_seen)
     assert g["nav, >=4 valid slots, target present"].tolist() == [False, True, False, False]
     assert g["nav, >=2 valid, target is not the most central"].tolist() == [False, True, False, False]
+    assert g["nav, ... of which the target is the first seen"].tolist() == [False, True, False, False]
+    assert not g["nav, ... of which the target is described"].any()
     assert g["nav, target absent"].tolist() == [False, False, True, False]
     assert g["qa, >=4 valid slots, target present"].tolist() == [False, False, False, True]

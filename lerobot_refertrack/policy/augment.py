@@ -59,12 +59,8 @@ def refer_crop(
     cur_valid = valid[:, -1] > 0  # (B, K)
     pick = torch.rand(b, k, device=dev).masked_fill(~cur_valid, -1.0).argmax(-1)  # (B,)
     aim = cat[torch.arange(b, device=dev), -1, pick]  # (B, 4)
-    centre = torch.where(
-        cur_valid.any(-1, keepdim=True),
-        torch.stack([(aim[:, 0] + aim[:, 2]) / 2, (aim[:, 1] + aim[:, 3]) / 2], -1),
-        torch.rand(b, 2, device=dev),
-    )  # (B, 2)
-    centre = torch.minimum(torch.maximum(centre, (s / 2)[:, None]), (1 - s / 2)[:, None])  # the window stays inside
+    centre = torch.where(cur_valid.any(-1, keepdim=True), (aim[:, :2] + aim[:, 2:]) / 2, torch.rand(b, 2, device=dev))
+    centre = centre.clamp((s / 2)[:, None], (1 - s / 2)[:, None])  # (B, 2) the window stays inside the frame
     x0, y0 = centre[:, 0] - s / 2, centre[:, 1] - s / 2  # (B,)
 
     new_cat, kept = crop_boxes(cat, x0, y0, s, min_visible)  # (B, T, K, 4), (B, T, K)
@@ -90,5 +86,5 @@ def refer_crop(
     valid = torch.where(row, new_valid, valid)
     if target_box is not None:
         new_box, _ = crop_boxes(target_box, x0, y0, s, min_visible)  # (B, T, 4)
-        target_box = torch.where(cropped.view(b, 1, 1), new_box, target_box)
+        target_box = torch.where(row, new_box, target_box)
     return images, cat, valid, target_box, cropped

@@ -35,10 +35,10 @@ def latest_seen(hist_boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
     seen_t = hist_boxes.abs().sum(-1) > 0  # (B, T)
     order = torch.arange(1, t + 1, device=hist_boxes.device)  # (T,) 1 = oldest
     last = (seen_t * order).argmax(-1)  # (B,) index of the latest seen frame (0 when none)
-    box = hist_boxes.gather(1, last.view(-1, 1, 1).expand(-1, 1, 4)).squeeze(1)  # (B, 4)
+    box = hist_boxes.gather(1, last.view(-1, 1, 1).expand(-1, 1, 4)).squeeze(1)  # (B, 4); zeros when none is seen
     seen = seen_t.any(-1)
     age = torch.where(seen, (t - last).float(), torch.zeros_like(last, dtype=torch.float))
-    return box * seen.unsqueeze(-1), seen, age
+    return box, seen, age
 
 
 def track_cue_features(cat_boxes: torch.Tensor, cat_valid: torch.Tensor, hist_boxes: torch.Tensor) -> torch.Tensor:

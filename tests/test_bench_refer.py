@@ -34,3 +34,31 @@ def test_groups_split_frames_by_catalog_case():
     assert not g["nav, ... of which the target is described"].any()
     assert g["nav, target absent"].tolist() == [False, False, True, False]
     assert g["qa, >=4 valid slots, target present"].tolist() == [False, False, False, True]
+
+
+def test_the_distractor_mode_rewrites_described_nav_histories_only():
+    from lerobot_refertrack import schema
+    from lerobot_refertrack.bench.refer import _with_history
+
+    b, t, k = 3, 3, 3
+    cat = torch.zeros(b, t, k, 4)
+    cat[..., 0, :] = torch.tensor([0.4, 0.2, 0.6, 0.8])  # the target, id 0
+    cat[..., 1, :] = torch.tensor([0.0, 0.2, 0.2, 0.8])  # a distractor, id 1, in every frame
+    valid = torch.zeros(b, t, k)
+    valid[..., :2] = 1
+    batch = {
+        schema.CATALOG_BOXES_KEY: cat,
+        schema.CATALOG_VALID_KEY: valid,
+        schema.CATALOG_TRACK_ID_KEY: torch.tensor([0, 1, -1]).expand(b, t, k),
+        schema.TARGET_SLOT_KEY: torch.zeros(b, 1, dtype=torch.long),
+        schema.TARGET_BOX_KEY: cat[:, :, 0].clone(),  # (B, T, 4) the labels' track
+        schema.SAMPLE_IS_QA_KEY: torch.tensor([[0.0], [1.0], [0.0]]),
+    }
+    out, keep = _with_history(batch, "a distractor's track", [False, False, True])
+    assert keep.tolist() == [True, False, False]  # a Refer-QA row and a "first person you see" row are not measured
+    torch.testing.assert_close(out[schema.TARGET_BOX_KEY][0, :-1], cat[0, :-1, 1])  # the distractor's boxes
+    torch.testing.assert_close(out[schema.TARGET_BOX_KEY][:, -1], cat[:, -1, 0])  # the current label is kept
+    same, keep = _with_history(batch, "history", [False] * b)
+    assert same is batch and keep.all()
+    none, _ = _with_history(batch, "no history", [False] * b)
+    assert schema.TARGET_BOX_KEY not in none

@@ -142,6 +142,9 @@ def test_refer_bench_reads_the_checkpoint_and_the_dataset(trained, dataset_root)
         ]
         whole = [by.get((f"{k}, >=2 valid, target is not the most central", history)) for k in ("nav", "qa")]
         assert sum(p["n"] for p in parts if p) == sum(w["n"] for w in whole if w)
+    wrong = [r for r in rows if r["history"] == "a distractor's track"]  # described nav frames only
+    assert all(r["group"].startswith("nav") and "first seen" not in r["group"] for r in wrong)
+    assert all(r["n"] <= by[(r["group"], "history")]["n"] for r in wrong)
     assert format_rows(rows).count("\n") == len(rows) + 1
     with pytest.raises(ValueError, match="samples must be >= 1"):
         ReferBenchConfig(str(model_dir), str(dataset_root), samples=0)

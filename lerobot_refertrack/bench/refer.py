@@ -4,7 +4,10 @@ The teacher-forced window pass of training (``predict_window``, in eval mode: no
 random frames, twice:
 - ``history``: the history target boxes (TVBI) from the labels, as in training;
 - ``no history``: those boxes zeroed ("not seen"), as on the first steps of an episode, so the slot must come from the
-  instruction and the frame alone.
+  instruction and the frame alone;
+- ``a distractor's track``: on navigation frames whose instruction describes the target, the history boxes of one
+  distractor seen in the window (``policy.wrong_track.distractor_track``), as after an identity switch in closed
+  loop: the description must overrule the track. Frames without such a distractor are left out of this mode.
 Chance is choosing uniformly among the valid slots and ``<NO_EXIST>``. A model that is right with history and at
 chance without it tracks the previous box but does not ground the description; one that is right only when the target
 is the most central box has learned where the expert keeps the target, not who it is::
@@ -67,6 +70,27 @@ def _groups(
     return out
 
 
+HISTORY_MODES = ("history", "no history", "a distractor's track")
+
+
+def _with_history(batch: dict, mode: str, first_seen: list[bool]) -> tuple[dict, torch.Tensor]:
+    """The batch with the TVBI history of ``mode`` (``HISTORY_MODES``), and (B,) bool: the frames that mode measures."""
+    from lerobot_refertrack.policy.wrong_track import distractor_track
+
+    b = batch[schema.CATALOG_VALID_KEY].shape[0]
+    if mode == "history":
+        return batch, torch.ones(b, dtype=torch.bool)
+    if mode == "no history":
+        return {key: v for key, v in batch.items() if key != schema.TARGET_BOX_KEY}, torch.ones(b, dtype=torch.bool)
+    is_qa = batch[schema.SAMPLE_IS_QA_KEY].reshape(b, -1)[:, -1] > 0.5  # (B,)
+    rows = ~is_qa & ~torch.tensor(first_seen, device=is_qa.device)
+    slot = batch[schema.TARGET_SLOT_KEY].reshape(b, -1)[:, -1].long()  # (B,)
+    cat, valid = batch[schema.CATALOG_BOXES_KEY].float(), batch[schema.CATALOG_VALID_KEY].float()  # (B, T, K, 4)
+    boxes, swapped = distractor_track(cat, valid, batch[schema.CATALOG_TRACK_ID_KEY], slot, rows, 1.0)
+    window = batch[schema.TARGET_BOX_KEY].float()  # (B, T, 4)
+    return {**batch, schema.TARGET_BOX_KEY: torch.cat([boxes, window[:, -1:]], 1)}, swapped.cpu()
+
+
 def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     """Rows ``{group, history, n, acc, chance, pred_no_exist, pred_central}``; groups with no frame are left out.
     ``pred_central``: the share of frames where the model chose the most central valid box (position, not identity,
@@ -97,7 +121,7 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     rng = np.random.default_rng(cfg.seed)
     idx = rng.choice(len(ds), size=min(cfg.samples, len(ds)), replace=False)
     k = policy.config.num_slots
-    records: dict[bool, list] = {True: [], False: []}  # history -> per frame (correct, n_valid, absent, is_qa,
+    records: dict[str, list] = {mode: [] for mode in HISTORY_MODES}  # per frame (correct, n_valid, absent, is_qa,
     # pred_absent, target_is_central, pred_is_central, first_seen)
     with torch.no_grad():
         for start in tqdm(range(0, len(idx), cfg.batch_size), desc="refer", unit="batch"):
@@ -107,24 +131,25 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
             valid = batch[schema.CATALOG_VALID_KEY][:, -1]  # (B, K)
             n_valid = valid.sum(-1).cpu()  # (B,)
             central = most_central_slot(batch[schema.CATALOG_BOXES_KEY][:, -1], valid).cpu()  # (B,)
-            for history in (True, False):
-                b = batch if history else {k_: v for k_, v in batch.items() if k_ != schema.TARGET_BOX_KEY}
+            for mode in HISTORY_MODES:
+                b, keep = _with_history(batch, mode, first_seen)
                 out = policy.predict_window(b, teacher_slot=True)
                 pred, label = out["refer_logits"].argmax(-1).cpu(), out["slot_label"].cpu()  # (B,), (B,)
-                records[history] += list(
-                    zip(
-                        (pred == label).tolist(),
-                        n_valid.tolist(),
-                        (label == k).tolist(),
-                        out["is_qa"].tolist(),
-                        (pred == k).tolist(),
-                        (label == central).tolist(),
-                        (pred == central).tolist(),
-                        first_seen,
-                    )
+                per_frame = zip(
+                    (pred == label).tolist(),
+                    n_valid.tolist(),
+                    (label == k).tolist(),
+                    out["is_qa"].tolist(),
+                    (pred == k).tolist(),
+                    (label == central).tolist(),
+                    (pred == central).tolist(),
+                    first_seen,
                 )
+                records[mode] += [r for r, kept in zip(per_frame, keep.tolist()) if kept]
     rows = []
     for history, recs in records.items():
+        if not recs:
+            continue
         correct, n_valid, absent, is_qa, pred_absent, central, pred_central, first = (np.asarray(c) for c in zip(*recs))
         masks = _groups(is_qa.astype(bool), n_valid, absent.astype(bool), central.astype(bool), first.astype(bool))
         for group, m in masks.items():
@@ -132,7 +157,7 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
                 rows.append(
                     {
                         "group": group,
-                        "history": "history" if history else "no history",
+                        "history": history,
                         "n": int(m.sum()),
                         "acc": float(correct[m].mean()),
                         "chance": float((1.0 / (n_valid[m] + 1)).mean()),

@@ -272,6 +272,11 @@ class RefertrackConfig(PreTrainedConfig):
     refer_crop_prob: float = 0.0
     refer_crop_scale: tuple[float, float] = (0.6, 0.9)
     refer_crop_min_visible: float = 0.5
+    # Wrong-track histories (ours; training, 0 = off): the share of navigation rows whose instruction describes the
+    # target (not "the first person you see") that get one distractor's boxes, followed by its tracker id, as their
+    # whole TVBI history, the label kept on the target (policy/wrong_track.py): the identity switch of closed loop,
+    # with the description to overrule it. Needs observation.catalog.track_id and task in the batch.
+    wrong_track_prob: float = 0.0
 
     # --- reference arithmetic vs our earlier choices (reference in paper, ours in tiny) ---
     token_vocabulary: str | None = (
@@ -435,12 +440,20 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"coarse_grid must be in [1, fine_grid={self.fine_grid}], got {self.coarse_grid}")
         if self.dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {self.dt}")
-        for name in ("wrong_target_rate", "wrong_target_zero_frac", "history_dropout", "refer_crop_prob"):
+        for name in (
+            "wrong_target_rate",
+            "wrong_target_zero_frac",
+            "history_dropout",
+            "refer_crop_prob",
+            "wrong_track_prob",
+        ):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         self._check_refer_crop()
         if self.track_cue and not self.use_tvbi:
             raise ValueError("track_cue=True needs use_tvbi=True: the cue compares the catalog with the TVBI boxes")
+        if self.wrong_track_prob > 0 and not self.use_tvbi:
+            raise ValueError(f"wrong_track_prob={self.wrong_track_prob} needs use_tvbi=True (it rewrites TVBI boxes)")
         if len(self.waypoint_scale) != 3 or min(self.waypoint_scale) <= 0:
             raise ValueError(f"waypoint_scale must be 3 positive numbers (x, y, theta), got {self.waypoint_scale}")
         if len(self.cnn_channels) != len(self.cnn_strides):

@@ -56,6 +56,8 @@ from lerobot_refertrack.policy.tokenizer import (
 from lerobot_refertrack.policy.track_cue import TrackCue, box_iou
 from lerobot_refertrack.policy.validation import check_catalog, check_finite, target_box_of
 from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
+from lerobot_refertrack.policy.wrong_track import distractor_track
+from lerobot_refertrack.sim.instructions import is_first_seen
 
 LANG_TOKENS_KEY = "observation.language.tokens"  # (B, Li) int64, left-padded instruction ids (the preprocessor's)
 LANG_MASK_KEY = "observation.language.attention_mask"  # (B, Li) 0/1
@@ -590,6 +592,27 @@ class RefertrackPolicy(PreTrainedPolicy):
         wrong = wrong.masked_fill(zero.unsqueeze(-1), 0.0)
         return torch.where(hit.unsqueeze(-1), wrong, boxes)
 
+    def _wrong_tracks(
+        self,
+        batch: dict,
+        hist_boxes: torch.Tensor,
+        cat: torch.Tensor,
+        valid: torch.Tensor,
+        slot: torch.Tensor,
+        rows: torch.Tensor,
+    ) -> torch.Tensor:
+        """hist_boxes (B, H-1, 4) with ``wrong_track_prob`` of the rows that describe their target following a
+        distractor instead (``distractor_track``); cat (B, H, K, 4), valid (B, H, K), slot and rows (B,)."""
+        for key in (schema.CATALOG_TRACK_ID_KEY, schema.TASK_KEY):
+            if key not in batch:
+                raise ValueError(f"wrong_track_prob={self.config.wrong_track_prob} needs {key!r} in the batch")
+        task = batch[schema.TASK_KEY]
+        task = [task] * len(slot) if isinstance(task, str) else list(task)
+        described = torch.tensor([not is_first_seen(x) for x in task], dtype=torch.bool, device=slot.device)
+        track_id = self._window(batch, schema.CATALOG_TRACK_ID_KEY, 1)  # (B, H, K)
+        boxes, swapped = distractor_track(cat, valid, track_id, slot, rows & described, self.config.wrong_track_prob)
+        return torch.where(swapped.view(-1, 1, 1), boxes, hist_boxes)
+
     def predict_window(self, batch: dict[str, torch.Tensor], teacher_slot: bool = True) -> dict[str, torch.Tensor]:
         """The batched pass over a training window. Slot in the action pass: the label (teacher forcing)."""
         cfg = self.config
@@ -648,6 +671,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         # the whole history of a Refer-QA row (its "episode" is questions about one still image, not a track)
         if box_window is not None:
             hist_boxes = box_window[:, :-1]  # (B, H-1, 4)
+            if self.training and cfg.wrong_track_prob > 0:
+                hist_boxes = self._wrong_tracks(batch, hist_boxes, cat_all, valid_all, slot_label, ~is_qa)
             pad = batch.get(f"{schema.TARGET_BOX_KEY}_is_pad", batch.get(f"{schema.IMAGE_KEY}_is_pad"))
             if pad is not None:
                 hist_boxes = hist_boxes.masked_fill(pad[:, :-1].bool().unsqueeze(-1), 0.0)

@@ -30,8 +30,8 @@ def distractor_track(
     dev = cat.device
     cur_id = track_id[:, -1].long()  # (B, K)
     not_label = torch.arange(k, device=dev)[None] != slot[:, None]  # (B, K)
-    # (B, K, T-1): each current row's id found among the history frame's valid rows
-    in_hist = (track_id[:, None, :-1].long() == cur_id[:, :, None, None]) & (valid[:, None, :-1] > 0)  # (B, K, T-1, K)
+    # (B, K, T-1, K): current row k's id held by valid row j of history frame t
+    in_hist = (track_id[:, None, :-1].long() == cur_id[:, :, None, None]) & (valid[:, None, :-1] > 0)
     seen = in_hist.any(-1).any(-1)  # (B, K) the current row was in some history frame
     candidate = (valid[:, -1] > 0) & (cur_id >= 0) & not_label & seen  # (B, K)
     pick = torch.rand(b, k, device=dev).masked_fill(~candidate, -1.0).argmax(-1)  # (B,)

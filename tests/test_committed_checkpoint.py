@@ -9,10 +9,11 @@ from lerobot_refertrack.sim import evaluate
 
 ROOT = Path(__file__).parent.parent / "checkpoints"
 CKPTS = {  # label in eval/episodes.jsonl
-    "round0": ROOT / "refertrack_tiny_v2",
     "round4": ROOT / "refertrack_tiny_v3",
     "r7_round3": ROOT / "refertrack_tiny_v4",
+    "s30_ftJ_go": ROOT / "refertrack_tiny_v5",
 }
+OVERRIDES = {"s30_ftJ_go": "@fallback_stop=false"}  # the eval's method spec past the folder (its eval/config.json)
 MAX_FOLDER_BYTES = 20 * 1024 * 1024  # issue 9: the checkpoints/ folder stays under 20 MB
 each = pytest.mark.parametrize("label", sorted(CKPTS))
 
@@ -58,8 +59,9 @@ def test_reproduces_its_first_readme_episodes(tmp_path, label):
 
     recorded = [json.loads(line) for line in (CKPTS[label] / "eval" / "episodes.jsonl").read_text().splitlines()]
     want = {e["seed"]: e for e in recorded if e["split"] == "STT" and e["method"] == label}
+    spec = f"{label}={CKPTS[label]}{OVERRIDES.get(label, '')}"
     cfg = bench_eval.EvalConfig(
-        methods=[f"{label}={CKPTS[label]}"], splits=["STT"], n_episodes=4, image_size=128, num_slots=8, videos=0,
+        methods=[spec], splits=["STT"], n_episodes=4, image_size=128, num_slots=8, videos=0,
         out=str(tmp_path / "out"),
     )  # fmt: skip
     rows = bench_eval.run(cfg)

@@ -34,7 +34,7 @@ class ReferBenchConfig:
     dataset_root: str  # a LeRobotDataset in the refertrack schema
     samples: int = 640  # frames drawn (without replacement; all of them when the dataset is smaller)
     batch_size: int = 16  # frames per forward pass
-    seed: int = 0  # seed of the frame draw
+    seed: int = 0  # seed of the frame draw and of the distractor-track mode's draw
     video_backend: str = "pyav"  # LeRobot's video decoder
     device: str = "cpu"
 
@@ -120,6 +120,7 @@ def refer_table(cfg: ReferBenchConfig) -> list[dict]:
     )
     rng = np.random.default_rng(cfg.seed)
     idx = rng.choice(len(ds), size=min(cfg.samples, len(ds)), replace=False)
+    torch.manual_seed(cfg.seed)  # the distractor drawn per frame in the "a distractor's track" mode
     k = policy.config.num_slots
     records: dict[str, list] = {mode: [] for mode in HISTORY_MODES}  # per frame (correct, n_valid, absent, is_qa,
     # pred_absent, target_is_central, pred_is_central, first_seen)

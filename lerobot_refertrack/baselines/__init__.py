@@ -1,5 +1,6 @@
 """Baselines evaluated by the same loop as the policy (``refertrack-bench eval``): zero action (the floor), a
-central-box servo, IBVS (``ibvs.py``) and the oracle expert (the ceiling).
+central-box servo, IBVS (``ibvs.py``) and the oracle expert (the ceiling); ``servo_stall`` and ``ibvs_stall`` are the
+two followers with the stall recovery of ``stall.py``.
 
 Each is a per-episode controller on one ``evt_track`` env, through the env's public seams only: its observation (the
 catalog) and ``env.unwrapped.sim_state()`` (the oracle every step; IBVS only for the target's first-frame box)::
@@ -16,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from lerobot_refertrack.baselines.ibvs import IBVSConfig, IBVSFollower, ibvs_command, iou
+from lerobot_refertrack.stall import StallRecovery, StallRecoveryConfig
 
 MATCH_IOU = 0.5  # a catalog row is the target's when it overlaps the target's ground-truth box at least this much
 
@@ -130,7 +132,32 @@ class Oracle:
         return self.expert.act(state), gt_target_slot(obs, state)
 
 
-BASELINES: dict[str, Callable[[], object]] = {"zero": ZeroAction, "servo": CentralServo, "ibvs": IBVS, "oracle": Oracle}
+class WithStallRecovery:
+    """A baseline whose commands pass through the policy's stall recovery (``stall.py``, its defaults): the same
+    back-out out of walls and furniture that ``@stall_backout_steps=4`` gives a checkpoint, so the two compare."""
+
+    def __init__(self, inner: object, config: StallRecoveryConfig | None = None) -> None:
+        self.inner = inner
+        self.guard = StallRecovery(config or StallRecoveryConfig(), batch_size=1)
+
+    def reset(self, obs: dict, env) -> None:
+        self.inner.reset(obs, env)
+        self.guard.reset()
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
+        cmd, slot = self.inner.act(obs, env)
+        measured = np.asarray(obs["agent_pos"], dtype=np.float64).reshape(1, 3)  # the env's measured [vx, vy, wz]
+        return self.guard(np.asarray(cmd).reshape(1, 3), measured)[0].astype(np.float32), slot
+
+
+BASELINES: dict[str, Callable[[], object]] = {
+    "zero": ZeroAction,
+    "servo": CentralServo,
+    "ibvs": IBVS,
+    "oracle": Oracle,
+    "servo_stall": lambda: WithStallRecovery(CentralServo()),
+    "ibvs_stall": lambda: WithStallRecovery(IBVS()),
+}
 
 
 def make_baseline(name: str):

@@ -27,6 +27,7 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot_refertrack import schema
 from lerobot_refertrack.perception.detector import check_detector_spec
 from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
+from lerobot_refertrack.stall import StallRecoveryConfig
 
 FEATURE_ROW_KEY = "observation.feature_row"  # (1,) int64 in a feature-cache dataset: the frame's row in the cache
 
@@ -257,6 +258,15 @@ class RefertrackConfig(PreTrainedConfig):
     # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
     # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
     refer_from: str = "model"
+    # stall recovery (ours; evaluation and deployment only, lerobot_refertrack/stall.py): after stall_detect_steps
+    # steps of a forward command (> stall_command_min m/s) with no measured forward motion (< stall_speed_max m/s, from
+    # observation.state), the next stall_backout_steps commands back out at stall_backout_speed m/s, the policy's yaw
+    # rate kept. The defaults are the oracle's unstick rule. 0 = off (the paper's policy alone).
+    stall_backout_steps: int = 0
+    stall_detect_steps: int = 3
+    stall_command_min: float = 0.2
+    stall_speed_max: float = 0.05
+    stall_backout_speed: float = 0.5
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -537,6 +547,21 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"refer_from must be one of {list(REFER_FROM)}, got {self.refer_from!r}")
         if self.refer_from == "ground_truth" and not self.use_refer_cot:
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
+        self.stall_recovery()  # raises on a bad stall_* value
+
+    def stall_recovery(self) -> StallRecoveryConfig | None:
+        """The stall recovery select_action applies, from the stall_* fields; None when stall_backout_steps is 0."""
+        try:
+            rec = StallRecoveryConfig(
+                detect_steps=self.stall_detect_steps,
+                backout_steps=self.stall_backout_steps,
+                command_min=self.stall_command_min,
+                speed_max=self.stall_speed_max,
+                backout_speed=self.stall_backout_speed,
+            )
+        except ValueError as err:
+            raise ValueError(f"the stall_* fields (stall_<name> below): {err}") from err
+        return rec if rec.backout_steps > 0 else None
 
     @property
     def needs_target_box(self) -> bool:

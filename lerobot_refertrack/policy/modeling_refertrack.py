@@ -58,6 +58,7 @@ from lerobot_refertrack.policy.validation import check_catalog, check_finite, ta
 from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
 from lerobot_refertrack.policy.wrong_track import distractor_track
 from lerobot_refertrack.sim.instructions import is_first_seen
+from lerobot_refertrack.stall import StallRecovery
 
 LANG_TOKENS_KEY = "observation.language.tokens"  # (B, Li) int64, left-padded instruction ids (the preprocessor's)
 LANG_MASK_KEY = "observation.language.attention_mask"  # (B, Li) 0/1
@@ -234,6 +235,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_seen_cx: torch.Tensor | None = None  # (B,) centre x in [0, 1] of the last referred box, NaN: none
         self.last_track_id: torch.Tensor | None = None  # (B,) tracker id of the last referred person, -1: none yet
         self.last_output: dict[str, torch.Tensor] = {}
+        self.stall: StallRecovery | None = None  # the running episodes' stall recovery (stall_backout_steps > 0)
 
     # ------------------------------------------------------------------ precision, saving, loading
     def _autocast(self, device: torch.device):
@@ -300,6 +302,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_output = {}
         self.last_seen_cx = None
         self.last_track_id = None
+        self.stall = None  # StallRecovery of the running episodes (stall_backout_steps > 0)
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -762,6 +765,15 @@ class RefertrackPolicy(PreTrainedPolicy):
         if cfg.fallback_turn_rate > 0:  # search: turn in place towards the side the target was last seen on
             side = torch.sign(0.5 - self.last_seen_cx).nan_to_num(0.0)  # (B,) +1 left (wz > 0), 0 never seen
             cmd[:, 2] = torch.where(stop, cfg.fallback_turn_rate * side, cmd[:, 2])
+        rec = cfg.stall_recovery()
+        if rec is not None:  # back out of a wall or furniture that holds the base (stall.py)
+            measured = self._measured_velocity(
+                batch, cmd.shape[0], cmd.device, f"stall_backout_steps={rec.backout_steps}"
+            )
+            if self.stall is None or self.stall.batch_size != cmd.shape[0] or self.stall.config != rec:
+                self.stall = StallRecovery(rec, cmd.shape[0])
+            sent = self.stall(cmd.detach().cpu().numpy(), measured.cpu().numpy())  # (B, 3)
+            cmd = torch.as_tensor(sent, dtype=cmd.dtype, device=cmd.device)
         return cmd
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

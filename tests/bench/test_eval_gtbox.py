@@ -42,6 +42,10 @@ def test_evaluation_switches_of_a_loaded_checkpoint(ckpt):
     cfg = method.runner.policy.config
     assert (method.name, cfg.command_horizon, cfg.fallback_stop) == ("h4", 4, False)
     assert bench_eval.make_method(str(ckpt), "cpu").runner.policy.config.command_horizon == 1
+    stall = bench_eval.make_method(f"s={ckpt}@stall_backout_steps=4", "cpu").runner.policy.config
+    assert stall.stall_recovery().backout_steps == 4
+    with pytest.raises(ValueError, match="detect_steps >= 1"):  # the stall fields are checked after the override
+        bench_eval.make_method(f"{ckpt}@stall_backout_steps=4@stall_detect_steps=0", "cpu")
     for bad, msg in (
         (f"{ckpt}@speed=2", "unknown switch 'speed'"),
         (f"{ckpt}@fallback_stop=maybe", "bad value 'maybe' for fallback_stop"),

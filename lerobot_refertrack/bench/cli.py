@@ -1,4 +1,4 @@
-"""``refertrack-bench {policy,sim,data,refer,copycat,labels,boxbc,eval,serve,detector,size,cache,gpu} [args...]``:
+"""``refertrack-bench {policy,sim,data,refer,copycat,labels,boxbc,agree,eval,serve,detector,size,cache,gpu} [args...]``:
 ``bench.<name>.main``."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ BENCHES = {
     "copycat": "how much a checkpoint's command copies its measured-velocity input, in closed loop",
     "labels": "how well the box history, the measured velocity and privileged state predict the expert's labels",
     "boxbc": "a dataset's labels in closed loop: an MLP on the referred box history + velocity, perfect referral",
+    "agree": "where a checkpoint's commands part from the oracle's in closed loop, by oracle mode; stalls",
     "eval": "the results table: checkpoints and baselines on the val suites, failures, chart, episodes, videos",
     "serve": "refertrack-serve under load and faults on loopback: latency, stale drops, errors, memory",
     "detector": "a pixel detector's recall and precision on held-out evt_track renders",

@@ -1,12 +1,13 @@
 """``refertrack-bench eval``: the results table from one command, every method through the same episode loop.
 
 Methods are checkpoints (a saved refertrack policy directory, optionally ``label=path``) and baselines by name
-(``zero``, ``servo``, ``ibvs``, ``oracle``, ``ibvs_stall``, ``servo_stall``: ``lerobot_refertrack.baselines``). A checkpoint spelled ``path@gtbox``
-(``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes": the env exposes the target's catalog
-box and the policy feeds it back as TVBI instead of the row it referred to (``RefertrackConfig.tvbi_boxes``).
-``path@command_horizon=4``, ``path@fallback_stop=false``, ``path@fallback_turn_rate=1.0`` and
-``path@refer_track_bonus=2``, ``path@stall_backout_steps=4`` (the stall recovery of ``stall.py``; the baselines
-``ibvs_stall`` and ``servo_stall`` have it too) set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
+(``zero``, ``servo``, ``ibvs``, ``oracle``, ``ibvs_stall``, ``servo_stall``: ``lerobot_refertrack.baselines``). A
+checkpoint spelled ``path@gtbox`` (``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes":
+the env exposes the target's catalog box and the policy feeds it back as TVBI instead of the row it referred to
+(``RefertrackConfig.tvbi_boxes``). ``path@command_horizon=4``, ``path@fallback_stop=false``,
+``path@fallback_turn_rate=1.0``, ``path@refer_track_bonus=2`` and ``path@stall_backout_steps=4`` (the stall recovery
+of ``stall.py``; the baselines ``ibvs_stall`` and ``servo_stall`` have it too) set those evaluation-only config
+fields of the loaded checkpoint (``EVAL_SWITCHES``);
 suffixes combine (``path@gtbox@command_horizon=4``). ``path@refer_from=ground_truth`` is a diagnostic: the policy is
 handed the right referral every step (the env exposes the target's row), so its row measures the waypoint head alone.
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's

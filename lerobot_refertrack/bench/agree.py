@@ -1,0 +1,202 @@
+"""``refertrack-bench agree``: where a checkpoint's commands part from the oracle's, in closed loop, by oracle mode.
+
+The checkpoint drives val episodes of one split. At every step the labelling oracle (``--oracle-set``, by default
+the observable expert that labels the training data) is asked what it would do in the same state, told what was
+executed (as in DAgger), and its mode recorded (``pursue``: the target in view with a free straight line; ``path``:
+round walls, furniture or people; ``backup``; ``unstick``: the base held by something; ...). The table has one row
+per (target in the catalog or not, mode): the share of those steps, the correlation of the policy's yaw rate with the
+oracle's, and of the oracle's with the target box's horizontal offset, and the mean absolute yaw-rate and forward
+speed gaps. Then, per episode outcome, the share of *stalled* steps (a forward command > 0.2 m/s, measured
+|vx| < 0.05 m/s). Run it as::
+
+    refertrack-bench agree --policy-path checkpoints/refertrack_tiny_v5@fallback_stop=false --split STT --episodes 10
+
+``path@switch=value`` takes ``refertrack-bench eval``'s evaluation switches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_refertrack.cli import ArgumentParser, checked
+
+OBSERVABLE_SET = ("safety_s=0.1", "predict_s=0.1", "end_range=-1", "feedforward=0")  # the training labels' expert
+STALL_COMMAND, STALL_SPEED = 0.2, 0.05  # m/s: stall.py's defaults (a forward command the base does not follow)
+COLUMNS = ("episode", "shown", "box_dx", "mode", "policy_vx", "policy_wz", "oracle_vx", "oracle_wz", "stalled")
+
+
+@dataclasses.dataclass
+class AgreeConfig:
+    policy_path: str  # a saved refertrack policy directory, optionally with eval's @switch=value suffixes
+    split: str = "STT"  # val suite
+    episodes: int = 10  # the first N val episodes
+    oracle_set: tuple[str, ...] = OBSERVABLE_SET  # OracleConfig overrides of the labelling expert
+    image_size: int = 128
+    max_steps: int = 300  # episode cap (the val suites' 300)
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.split not in ("STT", "DT", "AT") or self.episodes < 1 or self.max_steps < 1:
+            raise ValueError(
+                f"need split STT, DT or AT, episodes >= 1 and max_steps >= 1, got {self.split!r}, {self.episodes}, "
+                f"{self.max_steps}"
+            )
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.corrcoef(a, b)[0, 1]) if len(a) > 2 and a.std() > 0 and b.std() > 0 else float("nan")
+
+
+def summarize(steps: list[dict], outcomes: dict[int, bool]) -> dict:
+    """``steps``: one dict per step with ``COLUMNS``; ``outcomes``: episode -> success. Returns ``{"modes": rows,
+    "stalled": rows}``, the two tables of the module docstring."""
+    if not steps:
+        raise ValueError("no steps to summarize")
+    cols = {k: np.array([s[k] for s in steps]) for k in COLUMNS}
+    rows = []
+    for shown in (True, False):
+        here = cols["shown"] == shown
+        for mode in sorted(set(cols["mode"][here].tolist())):
+            m = here & (cols["mode"] == mode)
+            pw, ow = cols["policy_wz"][m], cols["oracle_wz"][m]
+            rows.append(
+                {
+                    "target": "in the catalog" if shown else "not in the catalog",
+                    "mode": mode,
+                    "steps": int(m.sum()),
+                    "share": float(m.sum() / max(here.sum(), 1)),
+                    "corr_wz": _corr(pw, ow),
+                    "corr_oracle_wz_box": _corr(ow, cols["box_dx"][m]) if shown else float("nan"),
+                    "wz_gap": float(np.abs(pw - ow).mean()),
+                    "vx_gap": float(np.abs(cols["policy_vx"][m] - cols["oracle_vx"][m]).mean()),
+                }
+            )
+    stalled = []
+    for success in (True, False):
+        eps = [e for e, ok in outcomes.items() if ok == success]
+        m = np.isin(cols["episode"], eps)
+        stalled.append(
+            {
+                "episodes": "succeeded" if success else "failed",
+                "n": len(eps),
+                "stalled_share": float(cols["stalled"][m].mean()) if m.any() else float("nan"),
+            }
+        )
+    return {"modes": rows, "stalled": stalled}
+
+
+def run(config: AgreeConfig) -> dict:
+    import gymnasium as gym
+
+    import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
+    from lerobot_refertrack.bench.eval import split_gtbox, split_switches
+    from lerobot_refertrack.expert.oracle import OracleExpert, parse_overrides
+    from lerobot_refertrack.rollout import PolicyRunner, batched
+    from lerobot_refertrack.sim import GYM_NAMESPACE
+
+    path, switches = split_switches(config.policy_path)
+    path, tvbi_boxes = split_gtbox(path)
+    oracle_config = parse_overrides(list(config.oracle_set))
+    runner = PolicyRunner(path, config.device, tvbi_boxes)
+    for key, value in switches.items():  # evaluation-only fields, as refertrack-bench eval sets them
+        setattr(runner.policy.config, key, value)
+    runner.policy.config.check_evaluation_fields()
+    env = gym.make(
+        f"{GYM_NAMESPACE}/{config.split}",
+        image_size=config.image_size,
+        detector="sim",
+        suite="val",
+        render_mode=None,
+        num_slots=runner.num_slots,
+        max_steps=config.max_steps,
+        expose_target_box=runner.policy.config.needs_target_box,
+    )
+    detector = env.unwrapped.detector
+    steps, outcomes = [], {}
+    try:
+        for episode in tqdm(range(config.episodes), desc=f"agree {config.split}", unit="ep"):
+            obs, _ = env.reset(seed=episode)
+            runner.reset()
+            oracle = OracleExpert(oracle_config)
+            oracle.reset()
+            task, last_vx, done, info = [str(env.unwrapped.task_description)], 0.0, False, {}
+            while not done:
+                state = env.unwrapped.sim_state()
+                label = oracle.act(state)
+                action, _ = runner.act(batched(obs), task)
+                oracle.observe_executed(action[0])
+                sources = list(detector.last_sources)  # the gt person behind each catalog row of this frame
+                shown = state.target.id in sources
+                box = detector.last_boxes[sources.index(state.target.id)] if shown else None
+                measured = np.asarray(obs["agent_pos"], dtype=np.float64)
+                steps.append(
+                    {
+                        "episode": episode,
+                        "shown": shown,
+                        "box_dx": float((box[0] + box[2]) / 2 / config.image_size - 0.5) if shown else 0.0,
+                        "mode": oracle.last_info["mode"],
+                        "policy_vx": float(action[0, 0]),
+                        "policy_wz": float(action[0, 2]),
+                        "oracle_vx": float(label[0]),
+                        "oracle_wz": float(label[2]),
+                        "stalled": bool(last_vx > STALL_COMMAND and abs(measured[0]) < STALL_SPEED),
+                    }
+                )
+                last_vx = float(action[0, 0])
+                obs, _, terminated, truncated, info = env.step(action[0])
+                done = bool(terminated or truncated)
+            outcomes[episode] = bool(float(info.get("sr", 0.0)) > 0)
+    finally:
+        env.close()
+    out = summarize(steps, outcomes)
+    out["sr"] = 100.0 * float(np.mean(list(outcomes.values())))
+    return out
+
+
+def format_tables(result: dict) -> str:
+    lines = [
+        "| target | oracle mode | share | steps | corr(policy wz, oracle wz) | corr(oracle wz, box offset) | "
+        "mean abs wz gap | mean abs vx gap |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["modes"]:
+        lines.append(
+            f"| {r['target']} | {r['mode']} | {r['share']:.2f} | {r['steps']} | {r['corr_wz']:.2f} | "
+            f"{r['corr_oracle_wz_box']:.2f} | {r['wz_gap']:.2f} | {r['vx_gap']:.2f} |"
+        )
+    lines += ["", "| episodes | n | stalled steps |", "|---|---|---|"]
+    lines += [f"| {r['episodes']} | {r['n']} | {r['stalled_share']:.2f} |" for r in result["stalled"]]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = ArgumentParser(prog="refertrack-bench agree", description=__doc__.split("\n")[0])
+    p.add_argument("--policy-path", required=True, help="a saved policy directory, with eval's @switch=value")
+    p.add_argument("--split", default="STT")
+    p.add_argument("--episodes", type=int, default=10, help="the first N val episodes")
+    p.add_argument("--oracle-set", nargs="*", default=list(OBSERVABLE_SET), metavar="FIELD=VALUE")
+    p.add_argument("--image-size", type=int, default=128)
+    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", action="store_true", help="print the result as JSON instead of Markdown")
+    a = p.parse_args(argv)
+    config = checked(
+        p,
+        lambda: AgreeConfig(
+            a.policy_path, a.split, a.episodes, tuple(a.oracle_set), a.image_size, a.max_steps, a.device
+        ),
+    )
+    result = run(config)
+    print(
+        json.dumps(result)
+        if a.json
+        else f"SR {result['sr']:.1f} over {config.episodes} episodes\n\n" + format_tables(result)
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -93,18 +93,16 @@ def run(config: AgreeConfig) -> dict:
     import gymnasium as gym
 
     import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
-    from lerobot_refertrack.bench.eval import split_gtbox, split_switches
+    from lerobot_refertrack.bench.eval import PolicyMethod, make_method
     from lerobot_refertrack.expert.oracle import OracleExpert, parse_overrides
-    from lerobot_refertrack.rollout import PolicyRunner, batched
+    from lerobot_refertrack.rollout import batched
     from lerobot_refertrack.sim import GYM_NAMESPACE
 
-    path, switches = split_switches(config.policy_path)
-    path, tvbi_boxes = split_gtbox(path)
     oracle_config = parse_overrides(list(config.oracle_set))
-    runner = PolicyRunner(path, config.device, tvbi_boxes)
-    for key, value in switches.items():  # evaluation-only fields, as refertrack-bench eval sets them
-        setattr(runner.policy.config, key, value)
-    runner.policy.config.check_evaluation_fields()
+    method = make_method(config.policy_path, config.device)  # eval's spelling: path[@gtbox][@switch=value...]
+    if not isinstance(method, PolicyMethod):
+        raise ValueError(f"agree compares a checkpoint with the oracle, got the baseline {config.policy_path!r}")
+    runner = method.runner
     env = gym.make(
         f"{GYM_NAMESPACE}/{config.split}",
         image_size=config.image_size,

@@ -55,5 +55,7 @@ def test_a_short_run_and_bad_config(tmp_path):
     assert {r["mode"] for r in out["modes"]} <= {"pursue", "path", "hold", "backup", "unstick", "end_go", "end_hold"}
     with pytest.raises(ValueError, match="need split STT, DT or AT"):
         agree.AgreeConfig(str(ckpt), "XX")
+    with pytest.raises(ValueError, match="got the baseline 'ibvs'"):
+        agree.run(agree.AgreeConfig("ibvs", "STT", episodes=1, image_size=64, max_steps=2))
     with pytest.raises(ValueError, match="unknown switch 'speed'"):
         agree.run(agree.AgreeConfig(f"{ckpt}@speed=2", "STT", episodes=1, image_size=64, max_steps=2))

@@ -23,9 +23,10 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_refertrack.cli import ArgumentParser, checked
+from lerobot_refertrack.stall import StallRecoveryConfig
 
 OBSERVABLE_SET = ("safety_s=0.1", "predict_s=0.1", "end_range=-1", "feedforward=0")  # the training labels' expert
-STALL_COMMAND, STALL_SPEED = 0.2, 0.05  # m/s: stall.py's defaults (a forward command the base does not follow)
+STALL = StallRecoveryConfig()  # its command_min and speed_max define a stalled step, as the stall recovery's do
 COLUMNS = ("episode", "shown", "box_dx", "mode", "policy_vx", "policy_wz", "oracle_vx", "oracle_wz", "stalled")
 
 
@@ -141,7 +142,7 @@ def run(config: AgreeConfig) -> dict:
                         "policy_wz": float(action[0, 2]),
                         "oracle_vx": float(label[0]),
                         "oracle_wz": float(label[2]),
-                        "stalled": bool(last_vx > STALL_COMMAND and abs(measured[0]) < STALL_SPEED),
+                        "stalled": bool(last_vx > STALL.command_min and abs(measured[0]) < STALL.speed_max),
                     }
                 )
                 last_vx = float(action[0, 0])
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> None:
             a.policy_path, a.split, a.episodes, tuple(a.oracle_set), a.image_size, a.max_steps, a.device
         ),
     )
-    result = run(config)
+    result = checked(p, lambda: run(config))  # a bad path or switch: one line, exit 2
     print(
         json.dumps(result)
         if a.json

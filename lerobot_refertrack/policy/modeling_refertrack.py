@@ -302,7 +302,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_output = {}
         self.last_seen_cx = None
         self.last_track_id = None
-        self.stall = None  # StallRecovery of the running episodes (stall_backout_steps > 0)
+        self.stall = None  # a fresh stall recovery at the next select_action
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:

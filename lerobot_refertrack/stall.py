@@ -40,6 +40,10 @@ class StallRecoveryConfig:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"stall recovery's {name} must be a finite number > 0 m/s, got {value}")
 
+    def stalled(self, last_vx: np.ndarray, measured_vx: np.ndarray) -> np.ndarray:
+        """(B,) last forward commands, (B,) measured forward speeds -> (B,) bool: driving forward, not moving."""
+        return (np.asarray(last_vx) > self.command_min) & (np.abs(np.asarray(measured_vx)) < self.speed_max)
+
 
 class StallRecovery:
     """Per-env counters of stalled steps and back-out steps left; ``__call__`` filters one step's commands."""
@@ -68,7 +72,7 @@ class StallRecovery:
         if not np.isfinite(measured).all():
             raise ValueError(f"stall recovery: the measured velocity must be finite, got {measured.tolist()}")
         c = self.config
-        stalled = (self.last_command[:, 0] > c.command_min) & (np.abs(measured[:, 0]) < c.speed_max)  # (B,)
+        stalled = c.stalled(self.last_command[:, 0], measured[:, 0])  # (B,)
         self.stalled = np.where(stalled, self.stalled + 1, 0)
         start = (self.stalled >= c.detect_steps) & (self.backing == 0)
         self.backing = np.where(start, c.backout_steps, self.backing)

@@ -26,7 +26,7 @@ from lerobot_refertrack.cli import ArgumentParser, checked
 from lerobot_refertrack.stall import StallRecoveryConfig
 
 OBSERVABLE_SET = ("safety_s=0.1", "predict_s=0.1", "end_range=-1", "feedforward=0")  # the training labels' expert
-STALL = StallRecoveryConfig()  # its command_min and speed_max define a stalled step, as the stall recovery's do
+STALL = StallRecoveryConfig()  # its stalled() defines a stalled step, as in the stall recovery
 COLUMNS = ("episode", "shown", "box_dx", "mode", "policy_vx", "policy_wz", "oracle_vx", "oracle_wz", "stalled")
 
 
@@ -142,7 +142,7 @@ def run(config: AgreeConfig) -> dict:
                         "policy_wz": float(action[0, 2]),
                         "oracle_vx": float(label[0]),
                         "oracle_wz": float(label[2]),
-                        "stalled": bool(last_vx > STALL.command_min and abs(measured[0]) < STALL.speed_max),
+                        "stalled": bool(STALL.stalled(last_vx, measured[0])),
                     }
                 )
                 last_vx = float(action[0, 0])

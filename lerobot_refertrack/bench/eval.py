@@ -55,7 +55,7 @@ EVAL_SWITCHES = {
     "fallback_turn_rate": float,
     "refer_track_bonus": float,
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
-    "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py); the other stall_* fields too
+    "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields
     "stall_detect_steps": int,
     "stall_backout_speed": float,
 }

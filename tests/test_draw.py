@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from lerobot_refertrack.perception.draw import CHOSEN_COLOUR, SLOT_COLOUR, draw_catalog
+from lerobot_refertrack.perception.draw import CHOSEN_COLOUR, SLOT_COLOUR, draw_catalog, draw_free_space
 
 
 def test_draw_marks_the_chosen_slot_and_skips_padding():
@@ -18,3 +18,13 @@ def test_draw_marks_the_chosen_slot_and_skips_padding():
 def test_draw_rejects_a_bad_frame():
     with pytest.raises(ValueError, match="uint8"):
         draw_catalog(np.zeros((8, 8, 3), np.float32), np.zeros((1, 4)), np.zeros(1))
+
+
+def test_free_space_bars_grow_with_nearness_and_bad_values_are_refused():
+    img = np.zeros((60, 160, 3), np.uint8)
+    draw_free_space(img, np.array([0.0, 2.0, 4.0, 9.0]), 4.0)  # 4 columns, 40 px each; the strip is 12 px
+    painted = (img.sum(-1) > 0).sum(0)  # (W,) painted pixels per image column
+    assert painted[10] == 12 and painted[50] == 6 and painted[90] == 0 and painted[130] == 0
+    assert (img[:48] == 0).all()  # only the bottom strip
+    with pytest.raises(ValueError, match="finite metres"):
+        draw_free_space(img, np.array([1.0, np.nan]), 4.0)

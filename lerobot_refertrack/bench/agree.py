@@ -7,7 +7,8 @@ round walls, furniture or people; ``backup``; ``unstick``: the base held by some
 per (target in the catalog or not, mode): the share of those steps, the correlation of the policy's yaw rate with the
 oracle's, and of the oracle's with the target box's horizontal offset, and the mean absolute yaw-rate and forward
 speed gaps. Then, per episode outcome, the share of *stalled* steps (a forward command > 0.2 m/s, measured
-|vx| < 0.05 m/s). Run it as::
+|vx| < 0.05 m/s). A checkpoint with the free-space head (``aux_free_space_loss_weight``) also gets its error against
+the simulator's label on these held-out frames, beside the floor of predicting each column's mean. Run it as::
 
     refertrack-bench agree --policy-path checkpoints/refertrack_tiny_v5@fallback_stop=false --split STT --episodes 10
 
@@ -90,6 +91,17 @@ def summarize(steps: list[dict], outcomes: dict[int, bool]) -> dict:
     return {"modes": rows, "stalled": stalled}
 
 
+def free_space_errors(pred_m: np.ndarray, label_m: np.ndarray) -> dict:
+    """(N, F) predicted and simulated free space (metres) -> the head's mean absolute error, that of a constant
+    per-column mean (the floor: a head that ignores the frame), and their correlation over all columns."""
+    return {
+        "mae_m": float(np.abs(pred_m - label_m).mean()),
+        "mean_column_mae_m": float(np.abs(label_m - label_m.mean(0)).mean()),
+        "corr": _corr(pred_m.ravel(), label_m.ravel()),
+        "steps": int(len(label_m)),
+    }
+
+
 def run(config: AgreeConfig) -> dict:
     import gymnasium as gym
 
@@ -98,6 +110,7 @@ def run(config: AgreeConfig) -> dict:
     from lerobot_refertrack.expert.oracle import OracleExpert, parse_overrides
     from lerobot_refertrack.rollout import batched
     from lerobot_refertrack.sim import GYM_NAMESPACE
+    from lerobot_refertrack.sim.free_space import FreeSpaceConfig, free_space
 
     oracle_config = parse_overrides(list(config.oracle_set))
     method = make_method(config.policy_path, config.device)  # eval's spelling: path[@gtbox][@switch=value...]
@@ -115,7 +128,8 @@ def run(config: AgreeConfig) -> dict:
         expose_target_box=runner.policy.config.needs_target_box,
     )
     detector = env.unwrapped.detector
-    steps, outcomes = [], {}
+    free_cfg = FreeSpaceConfig(hfov_deg=env.unwrapped.cfg.hfov_deg)
+    steps, outcomes, free_pred, free_label = [], {}, [], []
     try:
         for episode in tqdm(range(config.episodes), desc=f"agree {config.split}", unit="ep"):
             obs, _ = env.reset(seed=episode)
@@ -127,6 +141,9 @@ def run(config: AgreeConfig) -> dict:
                 state = env.unwrapped.sim_state()
                 label = oracle.act(state)
                 action, _ = runner.act(batched(obs), task)
+                if "free_space_m" in runner.policy.last_output:  # the head's view of this frame (B=1)
+                    free_pred.append(runner.policy.last_output["free_space_m"][0].cpu().numpy())
+                    free_label.append(free_space(state, free_cfg))
                 oracle.observe_executed(action[0])
                 sources = list(detector.last_sources)  # the gt person behind each catalog row of this frame
                 shown = state.target.id in sources
@@ -153,6 +170,8 @@ def run(config: AgreeConfig) -> dict:
         env.close()
     out = summarize(steps, outcomes)
     out["sr"] = 100.0 * float(np.mean(list(outcomes.values())))
+    if free_pred:
+        out["free_space"] = free_space_errors(np.stack(free_pred), np.stack(free_label))
     return out
 
 
@@ -169,6 +188,14 @@ def format_tables(result: dict) -> str:
         )
     lines += ["", "| episodes | n | stalled steps |", "|---|---|---|"]
     lines += [f"| {r['episodes']} | {r['n']} | {r['stalled_share']:.2f} |" for r in result["stalled"]]
+    if "free_space" in result:
+        f = result["free_space"]
+        lines += [
+            "",
+            "| free space per column | mean abs error (m) | a per-column constant's (m) | corr | steps |",
+            "|---|---|---|---|---|",
+            f"| the head | {f['mae_m']:.2f} | {f['mean_column_mae_m']:.2f} | {f['corr']:.2f} | {f['steps']} |",
+        ]
     return "\n".join(lines)
 
 

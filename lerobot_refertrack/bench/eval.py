@@ -283,9 +283,13 @@ class Recorder:
                 from lerobot_refertrack.perception.draw import draw_catalog
 
                 frame = obs["pixels"]["front"][i]
-                log.frames.append(
-                    draw_catalog(frame, boxes, valid, None if slot is None else int(slot), log.instruction)
-                )
+                img = draw_catalog(frame, boxes, valid, None if slot is None else int(slot), log.instruction)
+                free = self.method.free_space_m(i) if isinstance(self.method, PolicyMethod) else None
+                if free is not None:  # the free-space head's view of this frame, as bars
+                    from lerobot_refertrack.perception.draw import draw_free_space
+
+                    draw_free_space(img, free, self.method.runner.policy.config.free_space_range_m)
+                log.frames.append(img)
         return actions
 
     def on_step(self, info: dict, before: np.ndarray, now: np.ndarray) -> None:
@@ -358,6 +362,11 @@ class PolicyMethod:
     def act(self, obs: dict, vec, tasks: list[str]) -> tuple[np.ndarray, list[int | None]]:
         actions, slots = self.runner.act(obs, tasks)
         return actions, [int(s) for s in slots]
+
+    def free_space_m(self, env_index: int) -> np.ndarray | None:
+        """(F,) metres the free-space head predicted on sub-env ``env_index``'s last frame; None without the head."""
+        free = self.runner.policy.last_output.get("free_space_m")
+        return None if free is None else free[env_index].float().cpu().numpy()
 
 
 def make_method(spec: str, device: str):

@@ -20,6 +20,7 @@ from lerobot_refertrack import schema
 from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
 from lerobot_refertrack.perception.catalog import labeled_catalog
 from lerobot_refertrack.perception.sim_detector import SimDetector, SimDetectorConfig
+from lerobot_refertrack.sim.free_space import FreeSpaceConfig, free_space
 
 SHUFFLE_STREAM = 17  # rng stream id of the catalog shuffle: rng(seed, episode, step, SHUFFLE_STREAM)
 NOISE_STREAM = 31  # rng stream id of the executed-command noise: rng(seed, episode, step, NOISE_STREAM)
@@ -156,6 +157,7 @@ class EpisodeRunner:
         if self.driver is not None:
             self.driver.reset(job)
         wh = (self.image_size, self.image_size)
+        free_cfg = FreeSpaceConfig(hfov_deg=env.unwrapped.cfg.hfov_deg)
         cols: dict[str, list] = {k: [] for k in schema.dataset_features(self.num_slots, self.image_size)}
         done = False
         step = 0
@@ -181,6 +183,7 @@ class EpisodeRunner:
             box = cat.boxes[slot] if slot < self.num_slots else np.zeros(4, dtype=np.float32)
             cols[schema.TARGET_BOX_KEY].append(box.astype(np.float32))
             cols[schema.TARGET_ATTRS_KEY].append(attribute_ids(state.target.attributes))
+            cols[schema.FREE_SPACE_KEY].append(free_space(state, free_cfg))
             cols[schema.SAMPLE_IS_QA_KEY].append(np.zeros(1, dtype=np.float32))
             cols[schema.ACTION_KEY].append(action.astype(np.float32))
             executed = action

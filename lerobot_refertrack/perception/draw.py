@@ -12,6 +12,8 @@ SLOT_COLOUR = (200, 200, 200)  # RGB of an unchosen catalog slot
 CHOSEN_COLOUR = (40, 230, 40)  # RGB of the referred slot
 NO_EXIST_COLOUR = (230, 60, 40)  # RGB of the caption when the answer is <NO_EXIST>
 CAPTION_CHAR_PX = 8  # width of one caption character at font scale 0.4: the caption is cut to fit the frame
+FREE_SPACE_COLOUR = (255, 150, 30)  # RGB of the predicted-obstacle bars
+FREE_SPACE_STRIP = 0.2  # the bars' strip: this fraction of the frame's height, at its bottom
 
 
 def draw_catalog(
@@ -43,4 +45,21 @@ def draw_catalog(
     if caption:
         fits = max(1, (w * scale - 8) // CAPTION_CHAR_PX)
         cv2.putText(img, caption[:fits], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def draw_free_space(img: np.ndarray, free_m: np.ndarray, range_m: float) -> np.ndarray:
+    """Draws on ``img`` (H, W, 3) uint8, in place, a strip of ``F`` bars along its bottom, one per image column of
+    ``free_m`` (F,) metres: the nearer the predicted obstacle, the taller the bar (none at ``range_m`` and beyond)."""
+    free = np.asarray(free_m, dtype=np.float64)
+    if free.ndim != 1 or not np.isfinite(free).all() or range_m <= 0:
+        raise ValueError(f"free_m must be (F,) finite metres and range_m > 0, got {free.shape}, {range_m}")
+    h, w = img.shape[:2]
+    strip = int(FREE_SPACE_STRIP * h)
+    near = 1.0 - np.clip(free / range_m, 0.0, 1.0)  # (F,) 0 = free, 1 = blocked at the robot
+    edges = np.linspace(0, w, len(free) + 1).astype(int)
+    for c, n in enumerate(near):
+        top = h - int(round(n * strip))
+        if top < h:
+            cv2.rectangle(img, (edges[c] + 1, top), (edges[c + 1] - 2, h - 1), FREE_SPACE_COLOUR, -1)
     return img

@@ -355,6 +355,16 @@ class RefertrackConfig(PreTrainedConfig):
     # over the batch's nav samples. The frames where the expert changes speed (braking, turning, starting) weigh more
     # than the cruise frames that copying the last velocity already fits. 0 = off (the paper's plain MSE).
     keyframe_weight: float = 0.0
+    # free space per image column (ours; Mirowski et al. 2017's auxiliary depth): a head on the current frame's
+    # feature map predicts schema.FREE_SPACE_KEY (metres of free floor along each column's bearing, sim/free_space.py),
+    # smooth-L1 on the range's fraction, nav rows only. 0 = off (no head). With free_space_to_planner the prediction
+    # (detached) is also added to the planner's input through an MLP.
+    aux_free_space_loss_weight: float = 0.0
+    free_space_to_planner: bool = False
+    free_space_columns: int = schema.FREE_SPACE_COLUMNS  # the label's width (the dataset's)
+    free_space_range_m: float = schema.FREE_SPACE_RANGE_M  # the label's ceiling: the head's output scale
+    free_space_rows: int = 8  # feature-map rows the head reads per column (average-pooled to this many)
+    free_space_hidden: int = 16  # channels of its 1x1 conv
 
     # --- new token embeddings (only when the LLM comes from a pretrained base; a checkpoint has them trained) ---
     # "mean": rows of the added tokens (<ped_k>, <NO_EXIST>, ...) = the mean of the base vocabulary's rows plus
@@ -472,6 +482,7 @@ class RefertrackConfig(PreTrainedConfig):
             )
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
+        self._check_free_space()
         if self.aux_attribute_loss_weight < 0:
             raise ValueError(f"aux_attribute_loss_weight must be >= 0, got {self.aux_attribute_loss_weight}")
         if self.aux_attribute_loss_weight > 0 and self.catalog_appearance != "roi":
@@ -519,6 +530,19 @@ class RefertrackConfig(PreTrainedConfig):
                 "tvbi_boxes='ground_truth' needs use_tvbi=True: without TVBI the history boxes are never read"
             )
         self.tvbi_boxes = value
+
+    def _check_free_space(self) -> None:
+        if self.aux_free_space_loss_weight < 0:
+            raise ValueError(
+                f"aux_free_space_loss_weight must be >= 0 (0 = off), got {self.aux_free_space_loss_weight}"
+            )
+        if self.free_space_to_planner and self.aux_free_space_loss_weight == 0:
+            raise ValueError("free_space_to_planner=true needs aux_free_space_loss_weight > 0 (the head it reads)")
+        for name in ("free_space_columns", "free_space_rows", "free_space_hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.free_space_range_m <= 0:
+            raise ValueError(f"free_space_range_m must be > 0 metres, got {self.free_space_range_m}")
 
     def _check_waypoint_steps(self) -> None:
         if self.waypoint_steps is None:  # tiny: waypoint j is the pose after j + 1 commands

@@ -30,6 +30,7 @@ from lerobot_refertrack.policy import bundle
 from lerobot_refertrack.policy.augment import refer_crop
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
 from lerobot_refertrack.policy.feature_cache import CACHED_COARSE_KEY, CACHED_FINE_KEY
+from lerobot_refertrack.policy.free_space import FreeSpaceHead, free_space_loss
 from lerobot_refertrack.policy.memory import StreamMemory, pad_with_earliest_box
 from lerobot_refertrack.policy.planner import (
     PlannerHead,
@@ -213,6 +214,12 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.act_box = indicator_mlp(4, d, config.indicator_mlp_norm)
         if config.track_cue:  # ours: each catalog row's match with the last referred box, added to its box token
             self.track_cue = TrackCue(d)
+        if config.aux_free_space_loss_weight > 0:  # ours: free space per image column from the current frame
+            self.free_space_head = FreeSpaceHead(
+                self.vision.encoder.out_dim, config.free_space_rows, config.free_space_columns, config.free_space_hidden
+            )
+        if config.free_space_to_planner:  # ours: that prediction, added to the planner's input
+            self.act_free = indicator_mlp(config.free_space_columns, d, config.indicator_mlp_norm)
         self.planner = PlannerHead(d, config.num_waypoints, tuple(config.waypoint_scale))
         self.layout = SequenceLayout(
             instr_len=config.max_instruction_tokens,
@@ -427,12 +434,26 @@ class RefertrackPolicy(PreTrainedPolicy):
             act = act + state.unsqueeze(1)
         return torch.cat([words, act], dim=1)
 
-    def _plan(self, h_act: torch.Tensor, box: torch.Tensor | None) -> torch.Tensor:
+    def _plan(self, h_act: torch.Tensor, box: torch.Tensor | None, free: torch.Tensor | None) -> torch.Tensor:
         """(B, D) hidden state at the act token -> (B, M, 3) waypoints; with ``answer_box`` the planner also reads
-        the chosen row's (B, 4) box through its own MLP, added to the hidden state."""
+        the chosen row's (B, 4) box through its own MLP, added to the hidden state, and with ``free_space_to_planner``
+        the (B, F) predicted free space (detached: the head learns from its label only)."""
         if self.config.answer_box and box is not None:
             h_act = h_act + self.act_box(box)
+        if self.config.free_space_to_planner and free is not None:
+            h_act = h_act + self.act_free(free.detach())
         return self.planner(h_act)
+
+    def _free_space(self, fmap: torch.Tensor | None) -> torch.Tensor | None:
+        """(B, C, g, g) the current frame's map -> (B, F) predicted free space in [0, 1] of the range; None if off."""
+        if self.config.aux_free_space_loss_weight == 0:
+            return None
+        if fmap is None:
+            raise ValueError(
+                "aux_free_space_loss_weight > 0 needs the current frame's feature map; a refertrack-cache-features "
+                "dataset holds pooled features only"
+            )
+        return self.free_space_head(fmap)
 
     def _state(self, batch: dict[str, torch.Tensor], b: int, device: torch.device) -> torch.Tensor | None:
         """(B, D) P_state of the current frame's measured velocity (``state_input``), else None."""
@@ -556,6 +577,21 @@ class RefertrackPolicy(PreTrainedPolicy):
                 aux = torch.stack(terms).sum() / n
                 loss = loss + cfg.aux_attribute_loss_weight * aux
                 logs["loss_attr"] = aux.item()
+        if cfg.aux_free_space_loss_weight > 0:
+            if schema.FREE_SPACE_KEY not in batch:
+                raise ValueError(
+                    f"aux_free_space_loss_weight={cfg.aux_free_space_loss_weight} needs {schema.FREE_SPACE_KEY!r} in "
+                    "the batch (datasets collected since the free-space label; re-collect older ones)"
+                )
+            label = self._last(batch[schema.FREE_SPACE_KEY], 1).float().to(dev)  # (B, F) metres, -1 unknown
+            if label.shape != out["free_space"].shape:
+                raise ValueError(
+                    f"{schema.FREE_SPACE_KEY} has {label.shape[-1]} columns, expected "
+                    f"free_space_columns={cfg.free_space_columns}"
+                )
+            fs = free_space_loss(out["free_space"], label, nav, cfg.free_space_range_m)
+            loss = loss + cfg.aux_free_space_loss_weight * fs
+            logs["loss_free_space"] = fs.item()
         logs["loss"] = loss.item()
         return loss, logs
 
@@ -714,9 +750,10 @@ class RefertrackPolicy(PreTrainedPolicy):
         # the label also without Refer-CoT: the attribute loss reads the target's RoI row
         result = {"is_qa": is_qa, "cropped": cropped, "roi": roi, "slot_label": slot_label}
         state = self._state(batch, b, dev)
+        free = result["free_space"] = self._free_space(cur_fmap)  # (B, F) or None
         if not cfg.use_refer_cot:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, self._positions(mask))
-            result["waypoints"] = self.planner(hidden[:, -1])
+            result["waypoints"] = self._plan(hidden[:, -1], None, free)
             return result
 
         box = self._chosen(cat_all[:, -1] * valid_all[:, -1].unsqueeze(-1), slot_label)  # (B, 4)
@@ -725,7 +762,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         hidden, _ = self._llm(full, full_mask, self._positions(full_mask))
         lp = self.layout.length
         result["refer_logits"] = self._refer_logits(hidden[:, lp - 1], hidden[:, :lp], valid_all[:, -1])
-        result["waypoints"] = self._plan(hidden[:, -1], box)  # (B, M, 3)
+        result["waypoints"] = self._plan(hidden[:, -1], box, free)  # (B, M, 3)
         result["h_answer"] = hidden[:, lp - 1 : lp + 1]  # states predicting [<ped_k>, </reasoning_refer>]
         return result
 
@@ -830,6 +867,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         positions = self._positions(mask)
         k = cfg.num_slots
         state = self._state(batch, b, dev)
+        free = self._free_space(fmap)  # (B, F) or None
         if cfg.use_refer_cot:
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
@@ -844,10 +882,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             else:  # full recompute of prefix + answer
                 full = torch.cat([embeds, answer], dim=1)
                 h2, _ = self._llm(full, mask2, self._positions(mask2))
-            waypoints = self._plan(h2[:, -1], box)  # (B, M, 3)
+            waypoints = self._plan(h2[:, -1], box, free)  # (B, M, 3)
         else:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, positions)
-            waypoints = self.planner(hidden[:, -1])  # (B, M, 3)
+            waypoints = self._plan(hidden[:, -1], None, free)  # (B, M, 3)
             logits = None
             slot = torch.full((b,), k, dtype=torch.long, device=dev)
             box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
@@ -861,6 +899,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        if free is not None:
+            self.last_output["free_space_m"] = free * cfg.free_space_range_m  # (B, F) metres
         if track_ids is not None:  # the tracker id of the chosen person, -1 for <NO_EXIST>
             tid = torch.cat([track_ids, track_ids.new_full((b, 1), -1)], dim=1)  # (B, K+1)
             chosen = tid[torch.arange(b, device=dev), slot]  # (B,)

@@ -48,6 +48,22 @@ def test_summarize_splits_by_sight_and_mode():
         agree.summarize([], {})
 
 
+def test_free_space_errors_stand_beside_a_per_column_constant():
+    rng = np.random.default_rng(0)
+    label = rng.uniform(0.0, 4.0, size=(50, 16))
+    good = agree.free_space_errors(label + rng.normal(0, 0.1, size=label.shape), label)
+    assert good["mae_m"] < 0.2 < good["mean_column_mae_m"] and good["corr"] > 0.95 and good["steps"] == 50
+    blind = agree.free_space_errors(np.broadcast_to(label.mean(0), label.shape), label)
+    assert blind["mae_m"] == pytest.approx(blind["mean_column_mae_m"])
+
+
+def test_a_checkpoint_with_the_free_space_head_is_scored_on_it(tmp_path):
+    ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64, aux_free_space_loss_weight=1.0)
+    out = agree.run(agree.AgreeConfig(f"{ckpt}@fallback_stop=false", "STT", episodes=1, image_size=64, max_steps=8))
+    assert out["free_space"]["steps"] == 8 and out["free_space"]["mae_m"] >= 0
+    assert "| the head |" in agree.format_tables(out)
+
+
 def test_a_short_run_and_bad_config(tmp_path):
     ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64)
     out = agree.run(agree.AgreeConfig(f"{ckpt}@fallback_stop=false", "DT", episodes=1, image_size=64, max_steps=15))

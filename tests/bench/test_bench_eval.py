@@ -78,7 +78,10 @@ def test_table_states_episodes_and_failures():
 
 
 def test_one_short_run_of_every_kind_of_method(tmp_path):
-    ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64)
+    # the checkpoint has the free-space head, so its video frames draw the head's bars too
+    ckpt = write_tiny_checkpoint(
+        tmp_path / "ckpt", num_slots=4, image_size=64, aux_free_space_loss_weight=1.0, free_space_to_planner=True
+    )
     cfg = bench_eval.EvalConfig(
         methods=["zero", "ibvs", "oracle", f"rand={ckpt}"],
         splits=["DT"],

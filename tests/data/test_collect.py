@@ -49,7 +49,8 @@ def _read(root):
 
     ds = LeRobotDataset("local/nav", root=root)
     cols = ds.hf_dataset.with_format("numpy")
-    return ds, {k: np.asarray(cols[k]) for k in (schema.ACTION_KEY, schema.TARGET_SLOT_KEY, schema.CATALOG_BOXES_KEY)}
+    keys = (schema.ACTION_KEY, schema.TARGET_SLOT_KEY, schema.CATALOG_BOXES_KEY, schema.FREE_SPACE_KEY)
+    return ds, {k: np.asarray(cols[k]) for k in keys}
 
 
 def test_collect_writes_resumes_and_is_deterministic(tmp_path):
@@ -65,6 +66,9 @@ def test_collect_writes_resumes_and_is_deterministic(tmp_path):
     assert item["task"] and item[schema.CATALOG_BOXES_KEY].shape == (32,)  # flat: 8 slots x 4
     slots = cols[schema.TARGET_SLOT_KEY].reshape(-1)
     assert ((slots >= 0) & (slots <= 8)).all() and (slots < 8).mean() > 0.5
+    free = cols[schema.FREE_SPACE_KEY]  # (N, F) metres, every nav row known
+    assert free.shape == (len(ds), schema.FREE_SPACE_COLUMNS) and (free >= 0).all()
+    assert (free <= schema.FREE_SPACE_RANGE_M).all() and free.std() > 0.1
     # Interrupt: the last chunk lost its marker and its dataset, a staging folder is left behind; the output is gone.
     parts = a.parent / "a.parts"
     (parts / "chunk_00001.json").unlink()

@@ -30,6 +30,18 @@ def test_draw_episodes_reaches_the_frame_count():
     assert draw_episodes(lengths, 0, rng) == []
 
 
+def test_a_dataset_from_before_the_free_space_label_is_refused_with_what_to_do(tmp_path):
+    from lerobot_refertrack.data.dataset_io import INFO_FILE
+    from lerobot_refertrack.data.mix import schema_of
+
+    feats = {k: dict(v, shape=list(v["shape"])) for k, v in schema.dataset_features(K, SIZE).items()}
+    del feats[schema.FREE_SPACE_KEY]
+    (tmp_path / INFO_FILE).parent.mkdir(parents=True)
+    (tmp_path / INFO_FILE).write_text(json.dumps({"features": feats}))
+    with pytest.raises(ValueError, match="'observation.free_space' is missing .*collect it again"):
+        schema_of(tmp_path)
+
+
 @pytest.fixture(scope="module")
 def roots(tmp_path_factory):
     pytest.importorskip("lerobot_refertrack.sim.env")

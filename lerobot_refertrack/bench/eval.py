@@ -280,14 +280,12 @@ class Recorder:
             log.refer(slot_identity(boxes[slot], state) if referred else "none", in_catalog)
             log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps)
             if log.seed in self.video_seeds:
-                from lerobot_refertrack.perception.draw import draw_catalog
+                from lerobot_refertrack.perception.draw import draw_catalog, draw_free_space
 
                 frame = obs["pixels"]["front"][i]
                 img = draw_catalog(frame, boxes, valid, None if slot is None else int(slot), log.instruction)
                 free = self.method.free_space_m(i) if isinstance(self.method, PolicyMethod) else None
                 if free is not None:  # the free-space head's view of this frame, as bars
-                    from lerobot_refertrack.perception.draw import draw_free_space
-
                     draw_free_space(img, free, self.method.runner.policy.config.free_space_range_m)
                 log.frames.append(img)
         return actions

@@ -141,8 +141,9 @@ def run(config: AgreeConfig) -> dict:
                 state = env.unwrapped.sim_state()
                 label = oracle.act(state)
                 action, _ = runner.act(batched(obs), task)
-                if "free_space_m" in runner.policy.last_output:  # the head's view of this frame (B=1)
-                    free_pred.append(runner.policy.last_output["free_space_m"][0].cpu().numpy())
+                predicted = method.free_space_m(0)  # the head's view of this frame (one env), None without it
+                if predicted is not None:
+                    free_pred.append(predicted)
                     free_label.append(free_space(state, free_cfg))
                 oracle.observe_executed(action[0])
                 sources = list(detector.last_sources)  # the gt person behind each catalog row of this frame

@@ -61,7 +61,7 @@ def schema_of(root: Path) -> tuple[int, int]:
     size = int(feats[schema.IMAGE_KEY]["shape"][0])
     problem = schema_mismatch(feats, schema.dataset_features(k, size))
     if problem:
-        old = problem == f"feature {schema.FREE_SPACE_KEY!r} is missing"
+        old = schema.FREE_SPACE_KEY not in feats
         hint = " (collected before the free-space label: collect it again with the same command)" if old else ""
         raise ValueError(f"dataset {root} does not follow the refertrack schema: {problem}{hint}")
     return k, size

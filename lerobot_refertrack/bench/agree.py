@@ -110,7 +110,7 @@ def run(config: AgreeConfig) -> dict:
     from lerobot_refertrack.expert.oracle import OracleExpert, parse_overrides
     from lerobot_refertrack.rollout import batched
     from lerobot_refertrack.sim import GYM_NAMESPACE
-    from lerobot_refertrack.sim.free_space import FreeSpaceConfig, free_space
+    from lerobot_refertrack.sim.free_space import free_space
 
     oracle_config = parse_overrides(list(config.oracle_set))
     method = make_method(config.policy_path, config.device)  # eval's spelling: path[@gtbox][@switch=value...]
@@ -126,9 +126,10 @@ def run(config: AgreeConfig) -> dict:
         num_slots=runner.num_slots,
         max_steps=config.max_steps,
         expose_target_box=runner.policy.config.needs_target_box,
+        expose_free_space=runner.policy.config.needs_free_space,
     )
     detector = env.unwrapped.detector
-    free_cfg = FreeSpaceConfig(hfov_deg=env.unwrapped.cfg.hfov_deg)
+    free_cfg = env.unwrapped.free_space_config  # the camera's columns
     steps, outcomes, free_pred, free_label = [], {}, [], []
     try:
         for episode in tqdm(range(config.episodes), desc=f"agree {config.split}", unit="ep"):

@@ -6,8 +6,9 @@ checkpoint spelled ``path@gtbox`` (``label=path@gtbox``) runs the paper's ablati
 the env exposes the target's catalog box and the policy feeds it back as TVBI instead of the row it referred to
 (``RefertrackConfig.tvbi_boxes``). ``path@command_horizon=4``, ``path@fallback_stop=false``,
 ``path@fallback_turn_rate=1.0``, ``path@refer_track_bonus=2`` and ``path@stall_backout_steps=4`` (the stall recovery
-of ``stall.py``; the baselines ``ibvs_stall`` and ``servo_stall`` have it too) set those evaluation-only config
-fields of the loaded checkpoint (``EVAL_SWITCHES``);
+of ``stall.py``; the baselines ``ibvs_stall`` and ``servo_stall`` have it too) and
+``path@steer_free_space=predicted`` (or ``ground_truth``, the env's true scan: the free-space steering of ``avoid.py``)
+set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
 suffixes combine (``path@gtbox@command_horizon=4``). ``path@refer_from=ground_truth`` is a diagnostic: the policy is
 handed the right referral every step (the env exposes the target's row), so its row measures the waypoint head alone.
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
@@ -58,6 +59,9 @@ EVAL_SWITCHES = {
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields
     "stall_detect_steps": int,
     "stall_backout_speed": float,
+    "steer_free_space": str,  # "predicted" / "ground_truth": free-space steering (avoid.py), with two of its fields
+    "steer_horizon_s": float,
+    "steer_clearance_m": float,
 }
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost_behind_walls", "lost_in_sight")
@@ -212,6 +216,7 @@ class EpisodeLog:
     first_following_step: int | None = None  # 1-based step of the first following step
     hidden_run: int = 0  # steps in a row without the target in the catalog, up to now
     walls_at_loss: bool = False  # walls hid the target loss_onset_steps into the current hidden run
+    steered: int = 0  # steps whose command the free-space steering changed (steer_free_space, avoid.py)
     done: bool = False  # the episode ended: later transitions of its sub-env are frozen replays
     frames: list = field(default_factory=list)  # drawn frames, for the video episodes only
 
@@ -279,6 +284,7 @@ class Recorder:
             referred = slot is not None and slot < len(valid) and valid[slot] > 0
             log.refer(slot_identity(boxes[slot], state) if referred else "none", in_catalog)
             log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps)
+            log.steered += int(isinstance(self.method, PolicyMethod) and self.method.steered(i))
             if log.seed in self.video_seeds:
                 from lerobot_refertrack.perception.draw import draw_catalog, draw_free_space
 
@@ -366,6 +372,11 @@ class PolicyMethod:
         free = self.runner.policy.last_output.get("free_space_m")
         return None if free is None else free[env_index].float().cpu().numpy()
 
+    def steered(self, env_index: int) -> bool:
+        """Whether the free-space steering changed sub-env ``env_index``'s last command (False without it)."""
+        steered = self.runner.policy.last_output.get("steered")
+        return bool(steered is not None and steered[env_index])
+
 
 def make_method(spec: str, device: str):
     name, target, tvbi_boxes, switches = parse_method_spec(spec)
@@ -388,6 +399,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
         episode_length=config.episode_length,
         render_mode=None,
         expose_target_box=isinstance(method, PolicyMethod) and method.runner.policy.config.needs_target_box,
+        expose_free_space=isinstance(method, PolicyMethod) and method.runner.policy.config.needs_free_space,
     )
     vec = env_cfg.create_envs(config.batch_size)[env_cfg.type][0]
     bar = tqdm(total=config.n_episodes, desc=f"{method.name} {split}", unit="ep")
@@ -418,6 +430,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "max_distractor_run": log.max_distractor_run,
             "first_following_step": log.first_following_step,
             "walls_at_loss": log.walls_at_loss,
+            "steered": log.steered,
         }
         row["failure"] = failure_kind(
             f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps, log.walls_at_loss

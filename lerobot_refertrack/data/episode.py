@@ -20,7 +20,7 @@ from lerobot_refertrack import schema
 from lerobot_refertrack.expert.oracle import OracleConfig, OracleExpert
 from lerobot_refertrack.perception.catalog import labeled_catalog
 from lerobot_refertrack.perception.sim_detector import SimDetector, SimDetectorConfig
-from lerobot_refertrack.sim.free_space import FreeSpaceConfig, free_space
+from lerobot_refertrack.sim.free_space import free_space
 
 SHUFFLE_STREAM = 17  # rng stream id of the catalog shuffle: rng(seed, episode, step, SHUFFLE_STREAM)
 NOISE_STREAM = 31  # rng stream id of the executed-command noise: rng(seed, episode, step, NOISE_STREAM)
@@ -157,7 +157,7 @@ class EpisodeRunner:
         if self.driver is not None:
             self.driver.reset(job)
         wh = (self.image_size, self.image_size)
-        free_cfg = FreeSpaceConfig(hfov_deg=env.unwrapped.cfg.hfov_deg)
+        free_cfg = env.unwrapped.free_space_config  # the camera's columns
         cols: dict[str, list] = {k: [] for k in schema.dataset_features(self.num_slots, self.image_size)}
         done = False
         step = 0

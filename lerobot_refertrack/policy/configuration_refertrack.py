@@ -25,6 +25,7 @@ from lerobot.optim import AdamWConfig, OptimizerConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.avoid import SteerConfig
 from lerobot_refertrack.perception.detector import check_detector_spec
 from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
 from lerobot_refertrack.stall import StallRecoveryConfig
@@ -49,6 +50,7 @@ RESIZE_MODES = ("bicubic", "bilinear")
 HISTORY_BOX_PADDINGS = ("earliest", "zero")
 TVBI_BOXES = ("referred", "ground_truth")
 REFER_FROM = ("model", "ground_truth")  # RefertrackConfig.refer_from
+STEER_FREE_SPACE = ("off", "predicted", "ground_truth")  # RefertrackConfig.steer_free_space
 DINO_FAMILIES = ("dinov2", "dinov3")
 REFERENCE_WAYPOINT_STEPS = (0, 1, 2, 3, 5, 6, 7, 8)  # the reference keeps 8 of the 9 poses 0..8: origin, step 4 skipped
 
@@ -267,6 +269,16 @@ class RefertrackConfig(PreTrainedConfig):
     stall_command_min: float = 0.2
     stall_speed_max: float = 0.05
     stall_backout_speed: float = 0.5
+    # free-space steering (ours; evaluation and deployment only, lerobot_refertrack/avoid.py): a forward command whose
+    # next steer_horizon_s of drive runs into what a free-space scan shows turns onto the nearest free column's bearing
+    # (a local planner's obstacle check). "off" = the paper's policy alone; "predicted" = the free-space head's scan
+    # (needs aux_free_space_loss_weight > 0); "ground_truth" = the env's observation.free_space (a diagnostic: the
+    # steering's ceiling; evt_track gives it with --env.expose_free_space=true).
+    steer_free_space: str = "off"
+    steer_horizon_s: float = 1.0
+    steer_clearance_m: float = 0.35  # the sim robot's 0.25 m radius plus 0.1 m
+    steer_min_check_m: float = 0.5
+    steer_blocked_turn_rate: float = 1.0
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -365,6 +377,7 @@ class RefertrackConfig(PreTrainedConfig):
     free_space_range_m: float = schema.FREE_SPACE_RANGE_M  # the label's ceiling: the head's output scale
     free_space_rows: int = 8  # feature-map rows the head reads per column (average-pooled to this many)
     free_space_hidden: int = 16  # channels of its 1x1 conv
+    free_space_hfov_deg: float = 90.0  # the label's camera field of view (the sim's): the columns' bearings
 
     # --- new token embeddings (only when the LLM comes from a pretrained base; a checkpoint has them trained) ---
     # "mean": rows of the added tokens (<ped_k>, <NO_EXIST>, ...) = the mean of the base vocabulary's rows plus
@@ -543,6 +556,8 @@ class RefertrackConfig(PreTrainedConfig):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.free_space_range_m <= 0:
             raise ValueError(f"free_space_range_m must be > 0 metres, got {self.free_space_range_m}")
+        if not 0 < self.free_space_hfov_deg < 180:
+            raise ValueError(f"free_space_hfov_deg must be in (0, 180) degrees, got {self.free_space_hfov_deg}")
 
     def _check_waypoint_steps(self) -> None:
         if self.waypoint_steps is None:  # tiny: waypoint j is the pose after j + 1 commands
@@ -572,6 +587,7 @@ class RefertrackConfig(PreTrainedConfig):
         if self.refer_from == "ground_truth" and not self.use_refer_cot:
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
         self.stall_recovery()  # raises on a bad stall_* value
+        self.steering()  # raises on a bad steer_* value
 
     def stall_recovery(self) -> StallRecoveryConfig | None:
         """The stall recovery select_action applies, from the stall_* fields; None when stall_backout_steps is 0."""
@@ -586,6 +602,29 @@ class RefertrackConfig(PreTrainedConfig):
         except ValueError as err:
             raise ValueError(f"the stall_* fields (stall_<name> below): {err}") from err
         return rec if rec.backout_steps > 0 else None
+
+    def steering(self) -> SteerConfig | None:
+        """The free-space steering select_action applies, from the steer_* fields; None when steer_free_space is off."""
+        if self.steer_free_space not in STEER_FREE_SPACE:
+            raise ValueError(f"steer_free_space must be one of {list(STEER_FREE_SPACE)}, got {self.steer_free_space!r}")
+        if self.steer_free_space == "predicted" and self.aux_free_space_loss_weight == 0:
+            raise ValueError("steer_free_space='predicted' needs aux_free_space_loss_weight > 0 (the head it reads)")
+        try:
+            steer = SteerConfig(
+                horizon_s=self.steer_horizon_s,
+                clearance_m=self.steer_clearance_m,
+                min_check_m=self.steer_min_check_m,
+                blocked_turn_rate=self.steer_blocked_turn_rate,
+                range_m=self.free_space_range_m,
+            )
+        except ValueError as err:
+            raise ValueError(f"the steer_* fields (steer_<name> below): {err}") from err
+        return None if self.steer_free_space == "off" else steer
+
+    @property
+    def needs_free_space(self) -> bool:
+        """Whether select_action reads the env's observation.free_space (steer_free_space 'ground_truth')."""
+        return self.steer_free_space == "ground_truth"
 
     @property
     def needs_target_box(self) -> bool:

@@ -26,6 +26,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.avoid import steer
 from lerobot_refertrack.policy import bundle
 from lerobot_refertrack.policy.augment import refer_crop
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
@@ -58,6 +59,7 @@ from lerobot_refertrack.policy.track_cue import TrackCue, box_iou
 from lerobot_refertrack.policy.validation import check_catalog, check_finite, target_box_of
 from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
 from lerobot_refertrack.policy.wrong_track import distractor_track
+from lerobot_refertrack.sim.free_space import FreeSpaceConfig
 from lerobot_refertrack.sim.instructions import is_first_seen
 from lerobot_refertrack.stall import StallRecovery
 
@@ -802,6 +804,15 @@ class RefertrackPolicy(PreTrainedPolicy):
         if cfg.fallback_turn_rate > 0:  # search: turn in place towards the side the target was last seen on
             side = torch.sign(0.5 - self.last_seen_cx).nan_to_num(0.0)  # (B,) +1 left (wz > 0), 0 never seen
             cmd[:, 2] = torch.where(stop, cfg.fallback_turn_rate * side, cmd[:, 2])
+        steering = cfg.steering()
+        if steering is not None:  # a drive into what the free-space scan shows turns onto free floor (avoid.py)
+            scan = self._scan(batch, cmd.shape[0])  # (B, F) metres
+            bearings = FreeSpaceConfig(
+                columns=cfg.free_space_columns, max_range_m=cfg.free_space_range_m, hfov_deg=cfg.free_space_hfov_deg
+            ).bearings()  # (F,)
+            sent, steered = steer(cmd.detach().cpu().numpy(), scan.cpu().numpy(), bearings, steering)  # (B, 3), (B,)
+            cmd = torch.as_tensor(sent, dtype=cmd.dtype, device=cmd.device)
+            self.last_output["steered"] = torch.as_tensor(steered)
         rec = cfg.stall_recovery()
         if rec is not None:  # back out of a wall or furniture that holds the base (stall.py)
             measured = self._measured_velocity(
@@ -812,6 +823,25 @@ class RefertrackPolicy(PreTrainedPolicy):
             sent = self.stall(cmd.detach().cpu().numpy(), measured.cpu().numpy())  # (B, 3)
             cmd = torch.as_tensor(sent, dtype=cmd.dtype, device=cmd.device)
         return cmd
+
+    def _scan(self, batch: dict[str, torch.Tensor], b: int) -> torch.Tensor:
+        """The (B, F) free-space scan in metres that the steering reads: the head's prediction of this step, or the
+        batch's observation.free_space (steer_free_space 'ground_truth'), checked."""
+        cfg = self.config
+        if cfg.steer_free_space == "predicted":
+            return self.last_output["free_space_m"].float()
+        if schema.FREE_SPACE_KEY not in batch:
+            raise ValueError(
+                f"steer_free_space='ground_truth' needs {schema.FREE_SPACE_KEY!r} in the batch (evt_track gives it "
+                f"with --env.expose_free_space=true), got keys {sorted(batch)}"
+            )
+        scan = torch.as_tensor(batch[schema.FREE_SPACE_KEY]).float().reshape(b, -1)
+        if scan.shape[1] != cfg.free_space_columns or not torch.isfinite(scan).all() or (scan < 0).any():
+            raise ValueError(
+                f"{schema.FREE_SPACE_KEY} must be (B={b}, free_space_columns={cfg.free_space_columns}) finite metres "
+                f">= 0, got shape {tuple(scan.shape)}"
+            )
+        return scan
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast(self.slot_vocab_ids.device):

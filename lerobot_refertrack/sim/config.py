@@ -39,6 +39,9 @@ class EvtTrackEnvConfig(EnvConfig):
     # catalog) for the ablation "TVBI from ground-truth boxes" (--policy.tvbi_boxes=ground_truth). Off: the
     # observation, its space and every number stay as they were.
     expose_target_box: bool = False
+    # True adds the free-space scan ("free_space" -> observation.free_space, the dataset's label, sim/free_space.py)
+    # for the policy's free-space steering on the true scan (--policy.steer_free_space=ground_truth). Off: as above.
+    expose_free_space: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(
         default_factory=lambda: {
@@ -78,6 +81,9 @@ class EvtTrackEnvConfig(EnvConfig):
         if self.expose_target_box:
             self.features["target.box"] = PolicyFeature(type=FeatureType.STATE, shape=(4,))
             self.features_map["target.box"] = schema.TARGET_BOX_KEY
+        if self.expose_free_space:
+            self.features["free_space"] = PolicyFeature(type=FeatureType.STATE, shape=(schema.FREE_SPACE_COLUMNS,))
+            self.features_map["free_space"] = schema.FREE_SPACE_KEY
 
     @property
     def package_name(self) -> str:
@@ -94,6 +100,7 @@ class EvtTrackEnvConfig(EnvConfig):
             "max_steps": self.episode_length,
             "render_mode": self.render_mode,
             "expose_target_box": self.expose_target_box,
+            "expose_free_space": self.expose_free_space,
         }
 
     def make_one(self) -> gym.Env:

@@ -9,6 +9,9 @@ Observation (a ``Dict`` space; LeRobot's ``preprocess_observation`` maps it onto
   the target's row of this frame's catalog (normalized like it), zeros when the detector missed the target or it fell
   out of the top K, labelled as the data collector labels it (``perception.catalog.labeled_catalog`` on the
   detector's ground-truth sources). For the ablation "TVBI from ground-truth boxes" (``RefertrackConfig.tvbi_boxes``).
+- ``free_space`` (F,) float32, only with ``expose_free_space=True`` (off by default) -> ``observation.free_space``: the
+  dataset's label (``sim/free_space.py``, metres of free floor per image column), for the policy's free-space steering
+  on the true scan (``RefertrackConfig.steer_free_space="ground_truth"``, a diagnostic).
 The instruction is ``env.task_description`` (also ``env.task``).
 
 Action: ``[vx, vy, wz]`` in m/s, m/s, rad/s, body frame, at 10 Hz. A non-finite action raises ``ValueError``; values
@@ -43,6 +46,7 @@ from lerobot_refertrack.sim.episodes import (
     load_suite,
     sample_episode,
 )
+from lerobot_refertrack.sim.free_space import FreeSpaceConfig, free_space
 from lerobot_refertrack.sim.humans import Human, HumanConfig, body_geometry
 from lerobot_refertrack.sim.scene import SceneConfig, wrap_angle
 from lerobot_refertrack.sim.state import Detections, HumanState, RobotLimits, RobotState, SimState
@@ -131,6 +135,7 @@ class EvtTrackEnv(gym.Env):
         max_steps: int | None = None,
         config: SimConfig | None = None,
         expose_target_box: bool = False,
+        expose_free_space: bool = False,
     ) -> None:
         super().__init__()
         self.split = check_split(task)
@@ -158,6 +163,8 @@ class EvtTrackEnv(gym.Env):
                 f"expose_target_box needs a detector that reports the ground-truth person behind each box ('gt', or "
                 f"one with a last_sources attribute as 'sim' has), got {detector!r}"
             )
+        self.expose_free_space = bool(expose_free_space)
+        self.free_space_config = FreeSpaceConfig(hfov_deg=self.cfg.hfov_deg)
         if hasattr(self.detector, "set_image_size"):  # a detector model whose thresholds scale with the frame
             self.detector.set_image_size(int(image_size), int(image_size))
         self.suite = load_suite(self.split, suite) if suite else None
@@ -178,6 +185,9 @@ class EvtTrackEnv(gym.Env):
         )
         if self.expose_target_box:
             self.observation_space["target.box"] = gym.spaces.Box(0.0, 1.0, (4,), np.float32)
+        if self.expose_free_space:
+            F, top = self.free_space_config.columns, self.free_space_config.max_range_m
+            self.observation_space["free_space"] = gym.spaces.Box(0.0, top, (F,), np.float32)
         self.action_space = gym.spaces.Box(self.action_low, self.action_high, (3,), np.float32)
         self.limits = RobotLimits(
             max_velocity=self.action_high.astype(np.float64), min_vx=c.min_vx, max_acceleration=np.array(c.max_acc)
@@ -401,6 +411,8 @@ class EvtTrackEnv(gym.Env):
             extra["target.box"] = cat.boxes[slot].copy() if found else np.zeros(4, dtype=np.float32)  # (4,)
         else:
             cat = build_catalog(boxes, wh, self.num_slots, ids)
+        if self.expose_free_space:
+            extra["free_space"] = free_space(self.sim_state(), self.free_space_config)  # (F,) metres
         return {
             "pixels": {"front": rgb.copy()},
             "agent_pos": self.robot_vel.astype(np.float32),

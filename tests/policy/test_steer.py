@@ -1,0 +1,195 @@
+"""Free-space steering (avoid.py): a forward command whose drive runs into what the scan shows turns onto the nearest
+passable column's bearing; a free way, backing up, creeping or a turn beyond the outer columns pass unchanged; nothing
+passable stops the drive and turns towards the freer side. It runs in the policy (steer_free_space) on the head's
+prediction or the env's true scan (expose_free_space)."""
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from refertrack_testlib import INSTRUCTIONS, episode, tiny_config
+
+import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
+from lerobot_refertrack import schema
+from lerobot_refertrack.avoid import SteerConfig, passable, steer
+from lerobot_refertrack.bench.eval import parse_method_spec
+from lerobot_refertrack.policy import RefertrackPolicy
+from lerobot_refertrack.sim.config import EvtTrackEnvConfig
+from lerobot_refertrack.sim.free_space import FreeSpaceConfig, free_space
+
+BEARINGS = FreeSpaceConfig().bearings()  # (16,) left (positive) to right
+F = BEARINGS.shape[0]
+CFG = SteerConfig()
+CHECKPOINT = Path(__file__).parents[2] / "checkpoints" / "refertrack_tiny_v5"
+
+
+def _scan(near: dict[int, float]) -> np.ndarray:
+    """(1, F) a free scan (the 4 m range) with the given columns ending at the given metres."""
+    scan = np.full((1, F), 4.0)
+    for col, metres in near.items():
+        scan[0, col] = metres
+    return scan
+
+
+def test_a_free_way_and_a_side_obstacle_outside_the_corridor_pass_unchanged():
+    cmd = np.array([[1.0, 0.0, 0.2]])
+    out, steered = steer(cmd, _scan({}), BEARINGS, CFG)
+    np.testing.assert_array_equal(out, cmd)
+    assert not steered.any()
+    # the rightmost column (about -43 degrees) ends at 1 m: 0.68 m to the side of the straight ray, outside 0.35 m
+    out, steered = steer(np.array([[1.0, 0.0, 0.0]]), _scan({F - 1: 1.0}), BEARINGS, CFG)
+    assert not steered.any() and out[0, 2] == 0.0
+
+
+def test_a_wall_ahead_turns_the_drive_onto_the_nearest_free_bearing():
+    # the middle four columns (about +-11 degrees) end at 1.2 m; the rest is free
+    wall = _scan({c: 1.2 for c in range(6, 10)})
+    cmd = np.array([[1.0, 0.0, 0.1]])  # straight on, a little left
+    out, steered = steer(cmd, wall, BEARINGS, CFG)
+    assert steered.all()
+    assert out[0, 0] == 1.0  # the forward speed kept
+    chosen = out[0, 2] * CFG.horizon_s / 2  # the chord bearing the new yaw rate points at
+    ok = passable(wall, BEARINGS, BEARINGS[None], np.array([1.0]), CFG)[0]
+    assert ok[np.argmin(np.abs(BEARINGS - chosen))]  # it is a passable column ...
+    assert chosen > 0  # ... on the left, the side the command leaned to
+    left_free = BEARINGS[ok & (BEARINGS > 0)]
+    assert np.isclose(chosen, left_free.min())  # and the nearest such one
+    mirrored, _ = steer(np.array([[1.0, 0.0, -0.1]]), wall, BEARINGS, CFG)
+    assert mirrored[0, 2] == pytest.approx(-out[0, 2])  # the symmetric wall, the symmetric answer
+
+
+def test_nothing_passable_stops_the_drive_and_turns_to_the_freer_side():
+    blocked = np.full((1, F), 0.4)
+    blocked[0, :4] = 1.0  # a little more floor on the left
+    out, steered = steer(np.array([[0.8, 0.0, -0.3]]), blocked, BEARINGS, CFG)
+    assert steered.all()
+    np.testing.assert_allclose(out[0], [0.0, 0.0, CFG.blocked_turn_rate])
+
+
+def test_backing_up_creeping_and_turns_beyond_the_columns_are_not_steered():
+    wall = np.full((1, F), 0.3)
+    for cmd in ([-0.5, 0.0, 0.2], [0.04, 0.0, 0.0], [1.0, 0.0, 2.0]):  # back, creep, chord 1 rad > the 43 deg column
+        out, steered = steer(np.array([cmd]), wall, BEARINGS, CFG)
+        np.testing.assert_array_equal(out[0], cmd)
+        assert not steered.any()
+
+
+def test_envs_are_steered_independently():
+    scans = np.concatenate([_scan({c: 1.2 for c in range(6, 10)}), _scan({})])  # (2, F)
+    cmd = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    out, steered = steer(cmd, scans, BEARINGS, CFG)
+    assert steered.tolist() == [True, False]
+    np.testing.assert_array_equal(out[1], cmd[1])
+
+
+@pytest.mark.parametrize(
+    ("cmd", "scan", "match"),
+    [
+        (np.zeros((2, 3)), np.zeros((1, F)), "expects \\(B, 3\\) commands"),
+        (np.zeros((1, 3)), np.zeros((1, F - 1)), "expects \\(B, 3\\) commands"),
+        (np.zeros((1, 3)), np.full((1, F), np.nan), "free space must be finite"),
+    ],
+)
+def test_bad_input_is_refused(cmd, scan, match):
+    with pytest.raises(ValueError, match=match):
+        steer(cmd, scan, BEARINGS, CFG)
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="clearance_m must be a finite number > 0"):
+        SteerConfig(clearance_m=0.0)
+    with pytest.raises(ValueError, match="steer_<name>.*horizon_s"):
+        tiny_config(steer_free_space="ground_truth", steer_horizon_s=float("nan"))
+    with pytest.raises(ValueError, match="steer_free_space must be one of"):
+        tiny_config(steer_free_space="lidar")
+    with pytest.raises(ValueError, match="'predicted' needs aux_free_space_loss_weight > 0"):
+        tiny_config(steer_free_space="predicted")
+    assert tiny_config().steering() is None  # off by default: the paper's policy alone
+    assert tiny_config(steer_free_space="ground_truth").needs_free_space
+
+
+def _obs(ep: dict, step: int, scan: torch.Tensor | None = None) -> dict:
+    obs = {
+        schema.IMAGE_KEY: ep["images"][step],
+        schema.CATALOG_BOXES_KEY: ep["boxes"][step],
+        schema.CATALOG_VALID_KEY: ep["valid"][step],
+        schema.TASK_KEY: INSTRUCTIONS,
+    }
+    if scan is not None:
+        obs[schema.FREE_SPACE_KEY] = scan
+    return obs
+
+
+def _pair(**switches) -> tuple[RefertrackPolicy, RefertrackPolicy]:
+    """A policy with the switches and the same weights without steering."""
+    torch.manual_seed(0)
+    base = dict(num_slots=4, history_len=4, num_waypoints=4, fallback_stop=False)
+    policy = RefertrackPolicy(tiny_config(**base, **switches)).eval()
+    plain_switches = {k: v for k, v in switches.items() if not k.startswith("steer_")}
+    plain = RefertrackPolicy(tiny_config(**base, **plain_switches)).eval()
+    plain.load_state_dict(policy.state_dict())
+    return policy, plain
+
+
+def test_the_policy_steers_on_the_true_scan_and_a_free_scan_changes_nothing():
+    policy, plain = _pair(steer_free_space="ground_truth")
+    ep = episode(0, 3, 2, 4, n_valid=3)
+    wall = torch.full((2, F), 0.3)  # nothing passable: a forward command stops
+    free = torch.full((2, F), 4.0)
+    with torch.no_grad():
+        ref = [plain.select_action(_obs(ep, t)) for t in range(3)]
+        out, steered = [], []
+        for t in range(3):
+            out.append(policy.select_action(_obs(ep, t, wall if t == 1 else free)))
+            steered.append(policy.last_output["steered"])
+    torch.testing.assert_close(out[0], ref[0])  # a free way: the policy's own command
+    expected, which = steer(ref[1].numpy(), wall.numpy(), BEARINGS, CFG)
+    assert which.any() and torch.equal(steered[1], torch.as_tensor(which))
+    torch.testing.assert_close(out[1], torch.as_tensor(expected, dtype=torch.float32))
+    assert not steered[2].any()
+    torch.testing.assert_close(out[2], ref[2])  # the memory is not steered: only the sent command is
+    with pytest.raises(ValueError, match="needs 'observation.free_space'.*expose_free_space"):
+        policy.select_action(_obs(ep, 0))
+    with pytest.raises(ValueError, match="free_space_columns=16"):
+        policy.select_action(_obs(ep, 0, torch.full((2, F - 1), 4.0)))
+
+
+def test_the_policy_steers_on_its_own_head():
+    policy, _ = _pair(aux_free_space_loss_weight=1.0, steer_free_space="predicted")
+    ep = episode(0, 1, 2, 4, n_valid=3)
+    with torch.no_grad():
+        cmd = policy.select_action(_obs(ep, 0))  # no scan in the batch: the head's prediction is read
+    scan = policy.last_output["free_space_m"].numpy()
+    assert scan.shape == (2, F) and "steered" in policy.last_output
+    assert torch.isfinite(cmd).all()
+
+
+def test_eval_and_lerobot_eval_spell_it():
+    spec = f"{CHECKPOINT}@steer_free_space=ground_truth@steer_clearance_m=0.3"
+    name, _, _, switches = parse_method_spec(spec)
+    assert switches == {"steer_free_space": "ground_truth", "steer_clearance_m": 0.3}
+    assert name == "refertrack_tiny_v5_steer_free_spaceground_truth_steer_clearance_m0.3"
+    env_cfg = EvtTrackEnvConfig(task="STT", expose_free_space=True)  # lerobot-eval --env.expose_free_space=true
+    assert env_cfg.features_map["free_space"] == schema.FREE_SPACE_KEY
+    assert env_cfg.features["free_space"].shape == (F,) and env_cfg.gym_kwargs["expose_free_space"]
+    assert "free_space" not in EvtTrackEnvConfig(task="STT").features
+
+
+def test_the_env_exposes_the_label_as_the_scan():
+    env = gym.make("gym_evt_track/STT", image_size=64, detector="sim", suite="val", expose_free_space=True)
+    try:
+        obs, _ = env.reset(seed=0)
+        label = free_space(env.unwrapped.sim_state(), env.unwrapped.free_space_config)
+        np.testing.assert_array_equal(obs["free_space"], label)
+        assert env.observation_space.contains(obs)
+        obs, *_ = env.step(np.array([0.5, 0.0, 0.3], dtype=np.float32))
+        np.testing.assert_array_equal(obs["free_space"], free_space(env.unwrapped.sim_state()))
+    finally:
+        env.close()
+    plain = gym.make("gym_evt_track/STT", image_size=64, detector="sim", suite="val")
+    try:
+        assert "free_space" not in plain.reset(seed=0)[0]  # off by default: the observation as it was
+    finally:
+        plain.close()

@@ -1,6 +1,7 @@
 """Baselines evaluated by the same loop as the policy (``refertrack-bench eval``): zero action (the floor), a
 central-box servo, IBVS (``ibvs.py``) and the oracle expert (the ceiling); ``servo_stall`` and ``ibvs_stall`` are the
-two followers with the stall recovery of ``stall.py``.
+two followers with the stall recovery of ``stall.py``, ``ibvs_steer`` IBVS with the free-space steering of ``avoid.py``
+on the simulator's true scan (the control for a checkpoint's ``@steer_free_space=ground_truth``).
 
 Each is a per-episode controller on one ``evt_track`` env, through the env's public seams only: its observation (the
 catalog) and ``env.unwrapped.sim_state()`` (the oracle every step; IBVS only for the target's first-frame box)::
@@ -16,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from lerobot_refertrack.avoid import SteerConfig, steer
 from lerobot_refertrack.baselines.ibvs import IBVSConfig, IBVSFollower, ibvs_command, iou
 from lerobot_refertrack.stall import StallRecovery, StallRecoveryConfig
 
@@ -150,6 +152,28 @@ class WithStallRecovery:
         return self.guard(np.asarray(cmd).reshape(1, 3), measured)[0].astype(np.float32), slot
 
 
+class WithSteering:
+    """A baseline whose commands pass through the policy's free-space steering (``avoid.py``, its defaults) on the
+    simulator's true scan of the frame (``sim/free_space.py``): what ``@steer_free_space=ground_truth`` gives a
+    checkpoint, so the two compare."""
+
+    def __init__(self, inner: object, config: SteerConfig | None = None) -> None:
+        self.inner = inner
+        self.config = config or SteerConfig()
+
+    def reset(self, obs: dict, env) -> None:
+        self.inner.reset(obs, env)
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
+        from lerobot_refertrack.sim.free_space import free_space
+
+        cmd, slot = self.inner.act(obs, env)
+        u = env.unwrapped
+        scan = free_space(u.sim_state(), u.free_space_config)[None]  # (1, F) metres
+        sent, _ = steer(np.asarray(cmd).reshape(1, 3), scan, u.free_space_config.bearings(), self.config)
+        return sent[0].astype(np.float32), slot
+
+
 BASELINES: dict[str, Callable[[], object]] = {
     "zero": ZeroAction,
     "servo": CentralServo,
@@ -157,6 +181,7 @@ BASELINES: dict[str, Callable[[], object]] = {
     "oracle": Oracle,
     "servo_stall": lambda: WithStallRecovery(CentralServo()),
     "ibvs_stall": lambda: WithStallRecovery(IBVS()),
+    "ibvs_steer": lambda: WithSteering(IBVS()),
 }
 
 

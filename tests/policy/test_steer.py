@@ -14,6 +14,7 @@ from refertrack_testlib import INSTRUCTIONS, episode, tiny_config
 import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
 from lerobot_refertrack import schema
 from lerobot_refertrack.avoid import SteerConfig, passable, steer
+from lerobot_refertrack.baselines import BASELINES, WithSteering
 from lerobot_refertrack.bench.eval import parse_method_spec
 from lerobot_refertrack.policy import RefertrackPolicy
 from lerobot_refertrack.sim.config import EvtTrackEnvConfig
@@ -193,3 +194,31 @@ def test_the_env_exposes_the_label_as_the_scan():
         assert "free_space" not in plain.reset(seed=0)[0]  # off by default: the observation as it was
     finally:
         plain.close()
+
+
+class _Forward:
+    def reset(self, obs, env):
+        pass
+
+    def act(self, obs, env):
+        return np.array([1.0, 0.0, 0.0], dtype=np.float32), 0
+
+
+def test_a_baseline_with_steering_steers_on_the_true_scan():
+    env = gym.make("gym_evt_track/STT", image_size=64, detector="sim", suite="val")
+    try:
+        obs, _ = env.reset(seed=0)
+        ctrl = WithSteering(_Forward())
+        ctrl.reset(obs, env)
+        changed = 0
+        for _ in range(40):  # drive straight on: the steering must meet the scene's walls
+            sent, slot = ctrl.act(obs, env)
+            scan = free_space(env.unwrapped.sim_state())[None]
+            expected, which = steer(np.array([[1.0, 0.0, 0.0]]), scan, BEARINGS, CFG)
+            np.testing.assert_allclose(sent, expected[0], rtol=1e-6)
+            changed += int(which[0])
+            obs, *_ = env.step(sent)
+        assert changed > 0 and slot == 0
+    finally:
+        env.close()
+    assert "ibvs_steer" in BASELINES

@@ -47,6 +47,7 @@ from lerobot_refertrack.bench.human_instructions import human_instruction
 from lerobot_refertrack.sim.episodes import SPLITS
 from lerobot_refertrack.sim.evaluate import run_callable
 from lerobot_refertrack.sim.metrics import BenchResult, aggregate
+from lerobot_refertrack.stall import StallRecoveryConfig
 
 GTBOX_SUFFIX = "@gtbox"  # path@gtbox: the checkpoint with tvbi_boxes="ground_truth"
 # path@name=value: evaluation-only fields of RefertrackConfig a loaded checkpoint may have changed, and their parsers
@@ -63,6 +64,7 @@ EVAL_SWITCHES = {
     "steer_horizon_s": float,
     "steer_clearance_m": float,
 }
+STALL = StallRecoveryConfig()  # its definition of a stalled step (a forward command the base did not follow)
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json
 FAILURE_KINDS = ("collision", "never_acquired", "identity_switch", "lost_behind_walls", "lost_in_sight")
 
@@ -217,6 +219,8 @@ class EpisodeLog:
     hidden_run: int = 0  # steps in a row without the target in the catalog, up to now
     walls_at_loss: bool = False  # walls hid the target loss_onset_steps into the current hidden run
     steered: int = 0  # steps whose command the free-space steering changed (steer_free_space, avoid.py)
+    stalled: int = 0  # steps after a forward command that the base did not follow (StallRecoveryConfig.stalled)
+    last_vx: float = 0.0  # the forward command sent last step
     done: bool = False  # the episode ended: later transitions of its sub-env are frozen replays
     frames: list = field(default_factory=list)  # drawn frames, for the video episodes only
 
@@ -285,6 +289,8 @@ class Recorder:
             log.refer(slot_identity(boxes[slot], state) if referred else "none", in_catalog)
             log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps)
             log.steered += int(isinstance(self.method, PolicyMethod) and self.method.steered(i))
+            log.stalled += int(STALL.stalled(log.last_vx, float(np.asarray(obs["agent_pos"][i])[0])))
+            log.last_vx = float(actions[i][0])
             if log.seed in self.video_seeds:
                 from lerobot_refertrack.perception.draw import draw_catalog, draw_free_space
 
@@ -431,6 +437,8 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "first_following_step": log.first_following_step,
             "walls_at_loss": log.walls_at_loss,
             "steered": log.steered,
+            "stalled": log.stalled,
+            "action_clipped": int(f.get("action_clipped", 0)),
         }
         row["failure"] = failure_kind(
             f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps, log.walls_at_loss

@@ -464,6 +464,7 @@ class RefertrackConfig(PreTrainedConfig):
             axes = [a.strip(" '\"") for a in axes.strip(" []()").split(",")]
         self.state_input_axes = schema.check_state_names(axes, "state_input_axes")
         self.set_tvbi_boxes(self.tvbi_boxes)
+        self._check_free_space()  # before the evaluation fields: the steering reads free_space_range_m
         self._check_waypoint_steps()
         check_detector_spec(self.detector, "detector")
         for name in ("history_len", "num_slots", "num_waypoints", "max_instruction_tokens", "fine_grid", "image_size"):
@@ -495,7 +496,6 @@ class RefertrackConfig(PreTrainedConfig):
             )
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
-        self._check_free_space()
         if self.aux_attribute_loss_weight < 0:
             raise ValueError(f"aux_attribute_loss_weight must be >= 0, got {self.aux_attribute_loss_weight}")
         if self.aux_attribute_loss_weight > 0 and self.catalog_appearance != "roi":

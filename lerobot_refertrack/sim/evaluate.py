@@ -183,6 +183,7 @@ def eval_lerobot_policy(
             phrasing=phrasing,
             episode_length=episode_length,
             expose_target_box=gt_boxes,
+            expose_free_space=bool(getattr(policy_cfg, "needs_free_space", False)),  # steer_free_space ground_truth
         )
         vec = env_cfg.create_envs(batch_size)[env_cfg.type][0]
         try:

@@ -102,8 +102,10 @@ def test_one_short_run_of_every_kind_of_method(tmp_path):
         assert r["steps"] == r["referred_target"] + r["referred_distractor"] + r["referred_none"]
         assert r["end_reason"] in ("max_steps", "lost", "collision", "route_end")
         assert (r["failure"] is None) == (r["sr"] > 0)
+        assert 0 <= r["stalled"] < r["steps"] and r["action_clipped"] >= 0 and r["steered"] == 0  # no steering on
     zero = [r for r in lines if r["method"] == "zero"]
     assert all(r["referred_none"] == r["steps"] for r in zero)  # refers to no one
+    assert all(r["stalled"] == 0 for r in zero)  # it never drives forward
     # ... while the target stands in its catalog (it starts in view), and a declined step is a "none" step
     assert sum(r["none_target_shown"] for r in zero) > 0
     assert all(0 <= r["none_target_shown"] <= r["referred_none"] for r in lines)

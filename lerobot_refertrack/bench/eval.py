@@ -438,7 +438,7 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "walls_at_loss": log.walls_at_loss,
             "steered": log.steered,
             "stalled": log.stalled,
-            "action_clipped": int(f.get("action_clipped", 0)),
+            "action_clipped": int(f["action_clipped"]),
         }
         row["failure"] = failure_kind(
             f, log.first_following_step is not None, log.max_distractor_run, config.switch_steps, log.walls_at_loss

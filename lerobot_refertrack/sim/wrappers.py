@@ -25,7 +25,7 @@ class FinalInfoRecorder(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         if terminated or truncated:
-            keep = {k: v for k, v in info.items() if k in ("sr", "tr", "cr", "is_success", "end_reason")}
+            keep = {k: v for k, v in info.items() if k in ("sr", "tr", "cr", "is_success", "end_reason", "action_clipped")}
             keep["seed"] = self._seed
             keep["steps"] = int(self.env.unwrapped.t)
             keep["instruction"] = self.env.unwrapped.task_description

@@ -40,6 +40,14 @@ def test_scripted_policy_is_aggregated_per_episode():
     finally:
         vec.close()
     assert evaluate.aggregate(idle).tr < res.tr
+    # the clipped action components are counted per episode: the follower stays in the limits, a runaway does not
+    assert all(f["action_clipped"] == 0 for f in idle)
+    vec = cfg.create_envs(1)["evt_track"][0]
+    try:
+        fast = evaluate.run_callable(vec, lambda o, v: np.full((1, 3), 9.0, np.float32), n_episodes=1, start_seed=0)
+    finally:
+        vec.close()
+    assert fast[0]["action_clipped"] == 3 * fast[0]["steps"]  # every component of every step beyond its limit
 
 
 def test_suite_mode_maps_reset_seeds_to_suite_episodes():

@@ -76,6 +76,18 @@ def episode(seed: int, steps: int, b: int, k: int, n_valid: int = 3) -> dict[str
     return {"images": images, "boxes": boxes, "valid": valid, "slots": slots, "state": state}
 
 
+def stream_obs(ep: dict, step: int, extra: dict | None = None) -> dict:
+    """One streaming step's observation of an ``episode()`` (frame, catalog, instructions), plus the ``extra`` keys
+    (schema key -> tensor) whose value is not None."""
+    obs = {
+        schema.IMAGE_KEY: ep["images"][step],
+        schema.CATALOG_BOXES_KEY: ep["boxes"][step],
+        schema.CATALOG_VALID_KEY: ep["valid"][step],
+        schema.TASK_KEY: INSTRUCTIONS,
+    }
+    return obs | {k: v for k, v in (extra or {}).items() if v is not None}
+
+
 def window_batch(ep: dict, step: int, h: int, slots: torch.Tensor, m: int, task: list[str]) -> dict:
     """The training batch LeRobot would build at ``step``: frames step-H+1..step, the start padded by frame 0.
 

@@ -5,7 +5,7 @@ It runs in the policy (stall_backout_steps > 0) and around a baseline (ibvs_stal
 import numpy as np
 import pytest
 import torch
-from refertrack_testlib import INSTRUCTIONS, episode, tiny_config
+from refertrack_testlib import episode, stream_obs, tiny_config
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.baselines import BASELINES, WithStallRecovery
@@ -61,18 +61,6 @@ def test_bad_config_names_the_field():
     assert tiny_config().stall_recovery() is None  # off by default: the paper's policy alone
 
 
-def _obs(ep: dict, step: int, state: torch.Tensor | None) -> dict:
-    obs = {
-        schema.IMAGE_KEY: ep["images"][step],
-        schema.CATALOG_BOXES_KEY: ep["boxes"][step],
-        schema.CATALOG_VALID_KEY: ep["valid"][step],
-        schema.TASK_KEY: INSTRUCTIONS,
-    }
-    if state is not None:
-        obs[schema.STATE_KEY] = state
-    return obs
-
-
 def test_the_policy_backs_out_of_what_holds_it():
     torch.manual_seed(0)
     b, k = 2, 4
@@ -85,18 +73,19 @@ def test_the_policy_backs_out_of_what_holds_it():
     plain.reset()
     held = torch.zeros(b, 3)  # the base never moves
     with torch.no_grad():
-        first = policy.select_action(_obs(ep, 0, held))
-        torch.testing.assert_close(first, plain.select_action(_obs(ep, 0, held)))  # nothing stalled yet
+        first = policy.select_action(stream_obs(ep, 0, {schema.STATE_KEY: held}))
+        ref = plain.select_action(stream_obs(ep, 0, {schema.STATE_KEY: held}))
+        torch.testing.assert_close(first, ref)  # nothing stalled yet
         policy.stall.last_command[:] = [1.0, 0.0, 0.0]  # as if both envs had been sent forward and not moved
         policy.stall.stalled[:] = cfg.stall_detect_steps - 1
-        out = policy.select_action(_obs(ep, 1, held))
-        ref = plain.select_action(_obs(ep, 1, held))
+        out = policy.select_action(stream_obs(ep, 1, {schema.STATE_KEY: held}))
+        ref = plain.select_action(stream_obs(ep, 1, {schema.STATE_KEY: held}))
     torch.testing.assert_close(out[:, 0], torch.full((b,), -cfg.stall_backout_speed))
     torch.testing.assert_close(out[:, 2], ref[:, 2])  # the policy's own yaw rate
     policy.reset()
     assert policy.stall is None
     with pytest.raises(ValueError, match="stall_backout_steps=2 needs 'observation.state'"):
-        policy.select_action(_obs(ep, 0, None))
+        policy.select_action(stream_obs(ep, 0, {schema.STATE_KEY: None}))
 
 
 class _Forward:

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from refertrack_testlib import INSTRUCTIONS, episode, tiny_config
+from refertrack_testlib import episode, stream_obs, tiny_config
 
 import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
 from lerobot_refertrack import schema
@@ -111,18 +111,6 @@ def test_bad_config_names_the_field():
     assert tiny_config(steer_free_space="ground_truth").needs_free_space
 
 
-def _obs(ep: dict, step: int, scan: torch.Tensor | None = None) -> dict:
-    obs = {
-        schema.IMAGE_KEY: ep["images"][step],
-        schema.CATALOG_BOXES_KEY: ep["boxes"][step],
-        schema.CATALOG_VALID_KEY: ep["valid"][step],
-        schema.TASK_KEY: INSTRUCTIONS,
-    }
-    if scan is not None:
-        obs[schema.FREE_SPACE_KEY] = scan
-    return obs
-
-
 def _pair(**switches) -> tuple[RefertrackPolicy, RefertrackPolicy]:
     """A policy with the switches and the same weights without steering."""
     torch.manual_seed(0)
@@ -140,10 +128,10 @@ def test_the_policy_steers_on_the_true_scan_and_a_free_scan_changes_nothing():
     wall = torch.full((2, F), 0.3)  # nothing passable: a forward command stops
     free = torch.full((2, F), 4.0)
     with torch.no_grad():
-        ref = [plain.select_action(_obs(ep, t)) for t in range(3)]
+        ref = [plain.select_action(stream_obs(ep, t)) for t in range(3)]
         out, steered = [], []
         for t in range(3):
-            out.append(policy.select_action(_obs(ep, t, wall if t == 1 else free)))
+            out.append(policy.select_action(stream_obs(ep, t, {schema.FREE_SPACE_KEY: wall if t == 1 else free})))
             steered.append(policy.last_output["steered"])
     torch.testing.assert_close(out[0], ref[0])  # a free way: the policy's own command
     expected, which = steer(ref[1].numpy(), wall.numpy(), BEARINGS, CFG)
@@ -152,16 +140,16 @@ def test_the_policy_steers_on_the_true_scan_and_a_free_scan_changes_nothing():
     assert not steered[2].any()
     torch.testing.assert_close(out[2], ref[2])  # the memory is not steered: only the sent command is
     with pytest.raises(ValueError, match="needs 'observation.free_space'.*expose_free_space"):
-        policy.select_action(_obs(ep, 0))
+        policy.select_action(stream_obs(ep, 0))
     with pytest.raises(ValueError, match="free_space_columns=16"):
-        policy.select_action(_obs(ep, 0, torch.full((2, F - 1), 4.0)))
+        policy.select_action(stream_obs(ep, 0, {schema.FREE_SPACE_KEY: torch.full((2, F - 1), 4.0)}))
 
 
 def test_the_policy_steers_on_its_own_head():
     policy, _ = _pair(aux_free_space_loss_weight=1.0, steer_free_space="predicted")
     ep = episode(0, 1, 2, 4, n_valid=3)
     with torch.no_grad():
-        cmd = policy.select_action(_obs(ep, 0))  # no scan in the batch: the head's prediction is read
+        cmd = policy.select_action(stream_obs(ep, 0))  # no scan in the batch: the head's prediction is read
     scan = policy.last_output["free_space_m"].numpy()
     assert scan.shape == (2, F) and "steered" in policy.last_output
     assert torch.isfinite(cmd).all()

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+FINAL_KEYS = ("sr", "tr", "cr", "is_success", "end_reason", "action_clipped")  # of the last step's info, kept
+
 
 class FinalInfoRecorder(gym.Wrapper):
     """Appends ``dict(final info, seed=reset seed)`` to a list at each termination or truncation."""
@@ -25,7 +27,7 @@ class FinalInfoRecorder(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         if terminated or truncated:
-            keep = {k: v for k, v in info.items() if k in ("sr", "tr", "cr", "is_success", "end_reason", "action_clipped")}
+            keep = {k: v for k, v in info.items() if k in FINAL_KEYS}
             keep["seed"] = self._seed
             keep["steps"] = int(self.env.unwrapped.t)
             keep["instruction"] = self.env.unwrapped.task_description

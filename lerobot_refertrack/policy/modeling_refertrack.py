@@ -835,8 +835,9 @@ class RefertrackPolicy(PreTrainedPolicy):
                 f"steer_free_space='ground_truth' needs {schema.FREE_SPACE_KEY!r} in the batch (evt_track gives it "
                 f"with --env.expose_free_space=true), got keys {sorted(batch)}"
             )
-        scan = torch.as_tensor(batch[schema.FREE_SPACE_KEY]).float().reshape(b, -1)
-        if scan.shape[1] != cfg.free_space_columns or not torch.isfinite(scan).all() or (scan < 0).any():
+        scan = torch.as_tensor(batch[schema.FREE_SPACE_KEY]).float()
+        scan = scan.unsqueeze(0) if scan.dim() == 1 and b == 1 else scan  # one env's (F,)
+        if scan.shape != (b, cfg.free_space_columns) or not torch.isfinite(scan).all() or (scan < 0).any():
             raise ValueError(
                 f"{schema.FREE_SPACE_KEY} must be (B={b}, free_space_columns={cfg.free_space_columns}) finite metres "
                 f">= 0, got shape {tuple(scan.shape)}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
@@ -86,6 +87,20 @@ def stream_obs(ep: dict, step: int, extra: dict | None = None) -> dict:
         schema.TASK_KEY: INSTRUCTIONS,
     }
     return obs | {k: v for k, v in (extra or {}).items() if v is not None}
+
+
+class ConstantFollower:
+    """A baseline-shaped controller (``reset(obs, env)``, ``act(obs, env)``) that always sends ``command`` and follows
+    catalog row 0: what a baseline wrapper (stall recovery, steering) is tested around."""
+
+    def __init__(self, command: list[float]) -> None:
+        self.command = np.asarray(command, dtype=np.float32)
+
+    def reset(self, obs: dict, env) -> None:
+        pass
+
+    def act(self, obs: dict, env) -> tuple[np.ndarray, int]:
+        return self.command.copy(), 0
 
 
 def window_batch(ep: dict, step: int, h: int, slots: torch.Tensor, m: int, task: list[str]) -> dict:

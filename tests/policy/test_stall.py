@@ -5,7 +5,7 @@ It runs in the policy (stall_backout_steps > 0) and around a baseline (ibvs_stal
 import numpy as np
 import pytest
 import torch
-from refertrack_testlib import episode, stream_obs, tiny_config
+from refertrack_testlib import ConstantFollower, episode, stream_obs, tiny_config
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.baselines import BASELINES, WithStallRecovery
@@ -88,16 +88,8 @@ def test_the_policy_backs_out_of_what_holds_it():
         policy.select_action(stream_obs(ep, 0, {schema.STATE_KEY: None}))
 
 
-class _Forward:
-    def reset(self, obs, env):
-        pass
-
-    def act(self, obs, env):
-        return np.array([1.0, 0.0, 0.2], dtype=np.float32), 0
-
-
 def test_a_baseline_with_stall_recovery_backs_out_too():
-    ctrl = WithStallRecovery(_Forward())
+    ctrl = WithStallRecovery(ConstantFollower([1.0, 0.0, 0.2]))
     obs = {"agent_pos": np.zeros(3, dtype=np.float32)}
     ctrl.reset(obs, None)
     sent = [ctrl.act(obs, None)[0] for _ in range(5)]

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from refertrack_testlib import episode, stream_obs, tiny_config
+from refertrack_testlib import ConstantFollower, episode, stream_obs, tiny_config
 
 import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
 from lerobot_refertrack import schema
@@ -143,6 +143,9 @@ def test_the_policy_steers_on_the_true_scan_and_a_free_scan_changes_nothing():
         policy.select_action(stream_obs(ep, 0))
     with pytest.raises(ValueError, match="free_space_columns=16"):
         policy.select_action(stream_obs(ep, 0, {schema.FREE_SPACE_KEY: torch.full((2, F - 1), 4.0)}))
+    folded = torch.full((4, F // 2), 4.0)  # 32 values, not (2, 16): never reshaped into it
+    with pytest.raises(ValueError, match="must be \\(B=2, free_space_columns=16\\)"):
+        policy.select_action(stream_obs(ep, 0, {schema.FREE_SPACE_KEY: folded}))
 
 
 def test_the_policy_steers_on_its_own_head():
@@ -184,19 +187,11 @@ def test_the_env_exposes_the_label_as_the_scan():
         plain.close()
 
 
-class _Forward:
-    def reset(self, obs, env):
-        pass
-
-    def act(self, obs, env):
-        return np.array([1.0, 0.0, 0.0], dtype=np.float32), 0
-
-
 def test_a_baseline_with_steering_steers_on_the_true_scan():
     env = gym.make("gym_evt_track/STT", image_size=64, detector="sim", suite="val")
     try:
         obs, _ = env.reset(seed=0)
-        ctrl = WithSteering(_Forward())
+        ctrl = WithSteering(ConstantFollower([1.0, 0.0, 0.0]))
         ctrl.reset(obs, env)
         changed = 0
         for _ in range(40):  # drive straight on: the steering must meet the scene's walls

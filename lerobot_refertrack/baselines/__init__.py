@@ -1,7 +1,8 @@
 """Baselines evaluated by the same loop as the policy (``refertrack-bench eval``): zero action (the floor), a
 central-box servo, IBVS (``ibvs.py``) and the oracle expert (the ceiling); ``servo_stall`` and ``ibvs_stall`` are the
 two followers with the stall recovery of ``stall.py``, ``ibvs_steer`` IBVS with the free-space steering of ``avoid.py``
-on the simulator's true scan (the control for a checkpoint's ``@steer_free_space=ground_truth``).
+on the simulator's true scan (the control for a checkpoint's ``@steer_free_space=ground_truth``), ``ibvs_floor`` the
+same on the camera's floor scan (``perception/floor.py``; the control for ``@steer_free_space=floor``).
 
 Each is a per-episode controller on one ``evt_track`` env, through the env's public seams only: its observation (the
 catalog) and ``env.unwrapped.sim_state()`` (the oracle every step; IBVS only for the target's first-frame box)::
@@ -19,6 +20,7 @@ import numpy as np
 
 from lerobot_refertrack.avoid import SteerConfig, steer
 from lerobot_refertrack.baselines.ibvs import IBVSConfig, IBVSFollower, ibvs_command, iou
+from lerobot_refertrack.perception.floor import FloorScan, FloorScanConfig
 from lerobot_refertrack.stall import StallRecovery, StallRecoveryConfig
 
 MATCH_IOU = 0.5  # a catalog row is the target's when it overlaps the target's ground-truth box at least this much
@@ -155,21 +157,29 @@ class WithStallRecovery:
 class WithSteering:
     """A baseline whose commands pass through the policy's free-space steering (``avoid.py``, its defaults) on the
     simulator's true scan of the frame (``sim/free_space.py``): what ``@steer_free_space=ground_truth`` gives a
-    checkpoint, so the two compare."""
+    checkpoint, so the two compare; with ``floor``, on the floor scan of the camera frame (``perception/floor.py``),
+    as ``@steer_free_space=floor``."""
 
-    def __init__(self, inner: object, config: SteerConfig | None = None) -> None:
+    def __init__(self, inner: object, config: SteerConfig | None = None, floor: FloorScanConfig | None = None) -> None:
         self.inner = inner
         self.config = config or SteerConfig()
+        self.floor = None if floor is None else FloorScan(floor)
 
     def reset(self, obs: dict, env) -> None:
         self.inner.reset(obs, env)
+        if self.floor is not None:
+            self.floor.reset()
 
     def act(self, obs: dict, env) -> tuple[np.ndarray, int | None]:
         from lerobot_refertrack.sim.free_space import free_space
 
         cmd, slot = self.inner.act(obs, env)
         u = env.unwrapped
-        scan = free_space(u.sim_state(), u.free_space_config)[None]  # (1, F) metres
+        if self.floor is None:
+            scan = free_space(u.sim_state(), u.free_space_config)[None]  # (1, F) metres
+        else:
+            frame = np.asarray(obs["pixels"]["front"], dtype=np.float32).transpose(2, 0, 1)[None] / 255.0
+            scan = self.floor(frame, obs["catalog.boxes"][None], obs["catalog.valid"][None])  # (1, F) metres
         sent, _ = steer(np.asarray(cmd).reshape(1, 3), scan, u.free_space_config.bearings(), self.config)
         return sent[0].astype(np.float32), slot
 
@@ -182,6 +192,7 @@ BASELINES: dict[str, Callable[[], object]] = {
     "servo_stall": lambda: WithStallRecovery(CentralServo()),
     "ibvs_stall": lambda: WithStallRecovery(IBVS()),
     "ibvs_steer": lambda: WithSteering(IBVS()),
+    "ibvs_floor": lambda: WithSteering(IBVS(), floor=FloorScanConfig()),
 }
 
 

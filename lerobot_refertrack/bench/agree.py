@@ -7,8 +7,9 @@ round walls, furniture or people; ``backup``; ``unstick``: the base held by some
 per (target in the catalog or not, mode): the share of those steps, the correlation of the policy's yaw rate with the
 oracle's, and of the oracle's with the target box's horizontal offset, and the mean absolute yaw-rate and forward
 speed gaps. Then, per episode outcome, the share of *stalled* steps (a forward command > 0.2 m/s, measured
-|vx| < 0.05 m/s). A checkpoint with the free-space head (``aux_free_space_loss_weight``) also gets its error against
-the simulator's label on these held-out frames, beside the floor of predicting each column's mean. Run it as::
+|vx| < 0.05 m/s). The free-space scans the checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor
+scan (``@steer_free_space=floor``), also get their error against the simulator's label on these held-out frames,
+beside the floor of predicting each column's mean. Run it as::
 
     refertrack-bench agree --policy-path checkpoints/refertrack_tiny_v5@fallback_stop=false --split STT --episodes 10
 
@@ -28,6 +29,7 @@ from lerobot_refertrack.stall import StallRecoveryConfig
 
 OBSERVABLE_SET = ("safety_s=0.1", "predict_s=0.1", "end_range=-1", "feedforward=0")  # the training labels' expert
 STALL = StallRecoveryConfig()  # its stalled() defines a stalled step, as in the stall recovery
+SCANS = {"the head": "free_space_m", "the floor scan": "floor_scan_m"}  # row name -> policy.last_output key
 COLUMNS = ("episode", "shown", "box_dx", "mode", "policy_vx", "policy_wz", "oracle_vx", "oracle_wz", "stalled")
 
 
@@ -130,7 +132,9 @@ def run(config: AgreeConfig) -> dict:
     )
     detector = env.unwrapped.detector
     free_cfg = env.unwrapped.free_space_config  # the camera's columns
-    steps, outcomes, free_pred, free_label = [], {}, [], []
+    steps, outcomes = [], {}
+    free_pred: dict[str, list[np.ndarray]] = {name: [] for name in SCANS}
+    free_label: dict[str, list[np.ndarray]] = {name: [] for name in SCANS}
     try:
         for episode in tqdm(range(config.episodes), desc=f"agree {config.split}", unit="ep"):
             obs, _ = env.reset(seed=episode)
@@ -142,10 +146,11 @@ def run(config: AgreeConfig) -> dict:
                 state = env.unwrapped.sim_state()
                 label = oracle.act(state)
                 action, _ = runner.act(batched(obs), task)
-                predicted = method.free_space_m(0)  # the head's view of this frame (one env), None without it
-                if predicted is not None:
-                    free_pred.append(predicted)
-                    free_label.append(free_space(state, free_cfg))
+                for name, key in SCANS.items():  # the scans of this frame (one env) the policy has
+                    predicted = method.free_space_m(0, key)
+                    if predicted is not None:
+                        free_pred[name].append(predicted)
+                        free_label[name].append(free_space(state, free_cfg))
                 oracle.observe_executed(action[0])
                 sources = list(detector.last_sources)  # the gt person behind each catalog row of this frame
                 shown = state.target.id in sources
@@ -172,8 +177,9 @@ def run(config: AgreeConfig) -> dict:
         env.close()
     out = summarize(steps, outcomes)
     out["sr"] = 100.0 * float(np.mean(list(outcomes.values())))
-    if free_pred:
-        out["free_space"] = free_space_errors(np.stack(free_pred), np.stack(free_label))
+    out["free_space"] = {
+        name: free_space_errors(np.stack(pred), np.stack(free_label[name])) for name, pred in free_pred.items() if pred
+    }
     return out
 
 
@@ -190,13 +196,15 @@ def format_tables(result: dict) -> str:
         )
     lines += ["", "| episodes | n | stalled steps |", "|---|---|---|"]
     lines += [f"| {r['episodes']} | {r['n']} | {r['stalled_share']:.2f} |" for r in result["stalled"]]
-    if "free_space" in result:
-        f = result["free_space"]
+    if result.get("free_space"):
         lines += [
             "",
             "| free space per column | mean abs error (m) | a per-column constant's (m) | corr | steps |",
             "|---|---|---|---|---|",
-            f"| the head | {f['mae_m']:.2f} | {f['mean_column_mae_m']:.2f} | {f['corr']:.2f} | {f['steps']} |",
+        ]
+        lines += [
+            f"| {name} | {f['mae_m']:.2f} | {f['mean_column_mae_m']:.2f} | {f['corr']:.2f} | {f['steps']} |"
+            for name, f in result["free_space"].items()
         ]
     return "\n".join(lines)
 

@@ -373,9 +373,10 @@ class PolicyMethod:
         actions, slots = self.runner.act(obs, tasks)
         return actions, [int(s) for s in slots]
 
-    def free_space_m(self, env_index: int) -> np.ndarray | None:
-        """(F,) metres the free-space head predicted on sub-env ``env_index``'s last frame; None without the head."""
-        free = self.runner.policy.last_output.get("free_space_m")
+    def free_space_m(self, env_index: int, key: str = "free_space_m") -> np.ndarray | None:
+        """(F,) metres of free space the policy saw in sub-env ``env_index``'s last frame: the head's prediction
+        (``free_space_m``) or the floor scan (``floor_scan_m``, steer_free_space 'floor'); None without it."""
+        free = self.runner.policy.last_output.get(key)
         return None if free is None else free[env_index].float().cpu().numpy()
 
     def steered(self, env_index: int) -> bool:

@@ -27,6 +27,7 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot_refertrack import schema
 from lerobot_refertrack.avoid import SteerConfig
 from lerobot_refertrack.perception.detector import check_detector_spec
+from lerobot_refertrack.perception.floor import FloorScanConfig
 from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
 from lerobot_refertrack.stall import StallRecoveryConfig
 
@@ -50,7 +51,7 @@ RESIZE_MODES = ("bicubic", "bilinear")
 HISTORY_BOX_PADDINGS = ("earliest", "zero")
 TVBI_BOXES = ("referred", "ground_truth")
 REFER_FROM = ("model", "ground_truth")  # RefertrackConfig.refer_from
-STEER_FREE_SPACE = ("off", "predicted", "ground_truth")  # RefertrackConfig.steer_free_space
+STEER_FREE_SPACE = ("off", "predicted", "floor", "ground_truth")  # RefertrackConfig.steer_free_space
 DINO_FAMILIES = ("dinov2", "dinov3")
 REFERENCE_WAYPOINT_STEPS = (0, 1, 2, 3, 5, 6, 7, 8)  # the reference keeps 8 of the 9 poses 0..8: origin, step 4 skipped
 
@@ -272,13 +273,20 @@ class RefertrackConfig(PreTrainedConfig):
     # free-space steering (ours; evaluation and deployment only, lerobot_refertrack/avoid.py): a forward command whose
     # next steer_horizon_s of drive runs into what a free-space scan shows turns onto the nearest free column's bearing
     # (a local planner's obstacle check). "off" = the paper's policy alone; "predicted" = the free-space head's scan
-    # (needs aux_free_space_loss_weight > 0); "ground_truth" = the env's observation.free_space (a diagnostic: the
-    # steering's ceiling; evt_track gives it with --env.expose_free_space=true).
+    # (needs aux_free_space_loss_weight > 0); "floor" = where the floor's colour ends in each image column, projected
+    # on the floor plane (perception/floor.py, no weights: the camera's pose and fields of view below); "ground_truth"
+    # = the env's observation.free_space (a diagnostic: the steering's ceiling; evt_track gives it with
+    # --env.expose_free_space=true).
     steer_free_space: str = "off"
     steer_horizon_s: float = 1.0
     steer_clearance_m: float = 0.35  # the sim robot's 0.25 m radius plus 0.1 m
     steer_min_check_m: float = 0.5
     steer_blocked_turn_rate: float = 1.0
+    # the "floor" scan's camera (the sim's: level, 1.2 m up, 90 deg square) and its floor-colour tolerance
+    floor_camera_height_m: float = 1.2
+    floor_camera_pitch_deg: float = 0.0  # downwards positive
+    floor_vfov_deg: float = 90.0  # the horizontal one is free_space_hfov_deg
+    floor_color_tol: float = 0.08  # largest RGB channel difference (in [0, 1]) of a floor pixel to the floor colour
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -353,6 +361,9 @@ class RefertrackConfig(PreTrainedConfig):
     # Without "x.vel" the forward speed must come from the frames and boxes: a policy that reads its own forward
     # speed learns to keep it (the labels' strongest predictor offline), and then cannot brake (README, issue 9).
     state_input_axes: tuple[str, ...] = schema.STATE_NAMES
+    # past-motion dropout (ours, training only; Bansal et al. 2018, ChauffeurNet): the chance a sample's measured
+    # velocity reaches P_state as zeros, the label kept, so the waypoints cannot come from copying it alone
+    state_dropout: float = 0.0
 
     # --- loss ---
     waypoint_loss_weight: float = 10.0  # alpha in alpha*MSE(waypoints) + CE(refer) + CE(text)
@@ -480,6 +491,7 @@ class RefertrackConfig(PreTrainedConfig):
             "history_dropout",
             "refer_crop_prob",
             "wrong_track_prob",
+            "state_dropout",
         ):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -588,6 +600,7 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
         self.stall_recovery()  # raises on a bad stall_* value
         self.steering()  # raises on a bad steer_* value
+        self.floor_scan()  # raises on a bad floor_* value
 
     def stall_recovery(self) -> StallRecoveryConfig | None:
         """The stall recovery select_action applies, from the stall_* fields; None when stall_backout_steps is 0."""
@@ -620,6 +633,21 @@ class RefertrackConfig(PreTrainedConfig):
         except ValueError as err:
             raise ValueError(f"the steer_* fields (steer_<name> below): {err}") from err
         return None if self.steer_free_space == "off" else steer
+
+    def floor_scan(self) -> FloorScanConfig:
+        """The "floor" scan's settings, from the floor_* and free_space_* fields."""
+        try:
+            return FloorScanConfig(
+                columns=self.free_space_columns,
+                max_range_m=self.free_space_range_m,
+                hfov_deg=self.free_space_hfov_deg,
+                vfov_deg=self.floor_vfov_deg,
+                camera_height_m=self.floor_camera_height_m,
+                camera_pitch_deg=self.floor_camera_pitch_deg,
+                color_tol=self.floor_color_tol,
+            )
+        except ValueError as err:
+            raise ValueError(f"the floor_* fields (floor_camera_height_m, ...): {err}") from err
 
     @property
     def needs_free_space(self) -> bool:

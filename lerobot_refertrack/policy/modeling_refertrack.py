@@ -27,6 +27,7 @@ from torch import nn
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.avoid import steer
+from lerobot_refertrack.perception.floor import FloorScan
 from lerobot_refertrack.policy import bundle
 from lerobot_refertrack.policy.augment import refer_crop
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
@@ -245,6 +246,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_track_id: torch.Tensor | None = None  # (B,) tracker id of the last referred person, -1: none yet
         self.last_output: dict[str, torch.Tensor] = {}
         self.stall: StallRecovery | None = None  # the running episodes' stall recovery (stall_backout_steps > 0)
+        self.floor: FloorScan | None = None  # the running episodes' floor-colour votes (steer_free_space "floor")
 
     # ------------------------------------------------------------------ precision, saving, loading
     def _autocast(self, device: torch.device):
@@ -312,6 +314,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_seen_cx = None
         self.last_track_id = None
         self.stall = None  # a fresh stall recovery at the next select_action
+        self.floor = None  # fresh floor-colour votes at the next select_action (steer_free_space 'floor')
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -463,6 +466,9 @@ class RefertrackPolicy(PreTrainedPolicy):
             return None
         x = self._measured_velocity(batch, b, device, "state_input=True")  # (B, 3)
         read = torch.tensor([n in self.config.state_input_axes for n in schema.STATE_NAMES], device=device)  # (3,)
+        if self.training and self.config.state_dropout > 0:  # past-motion dropout: some samples see zeros
+            keep = torch.rand(b, 1, device=device) >= self.config.state_dropout  # (B, 1)
+            x = x * keep
         return self.p_state(x * read)
 
     @staticmethod
@@ -830,6 +836,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         cfg = self.config
         if cfg.steer_free_space == "predicted":
             return self.last_output["free_space_m"].float()
+        if cfg.steer_free_space == "floor":
+            return self._floor_scan(batch, b)
         if schema.FREE_SPACE_KEY not in batch:
             raise ValueError(
                 f"steer_free_space='ground_truth' needs {schema.FREE_SPACE_KEY!r} in the batch (evt_track gives it "
@@ -843,6 +851,19 @@ class RefertrackPolicy(PreTrainedPolicy):
                 f">= 0, got shape {tuple(scan.shape)}"
             )
         return scan
+
+    def _floor_scan(self, batch: dict[str, torch.Tensor], b: int) -> torch.Tensor:
+        """(B, F) metres where the floor's colour ends in each column of this frame (perception/floor.py); the
+        floor colour's votes live per env until reset()."""
+        if self.floor is None or self.floor.batch_size != b or self.floor.config != self.config.floor_scan():
+            self.floor = FloorScan(self.config.floor_scan(), b)
+        images = torch.as_tensor(batch[schema.IMAGE_KEY]).float().reshape(b, *batch[schema.IMAGE_KEY].shape[-3:])
+        boxes = torch.as_tensor(batch[schema.CATALOG_BOXES_KEY]).float().reshape(b, -1, 4)  # (B, K, 4)
+        valid = batch.get(schema.CATALOG_VALID_KEY)
+        valid = (boxes.abs().sum(-1) > 0).float() if valid is None else torch.as_tensor(valid).float().reshape(b, -1)
+        scan = self.floor(images.cpu().numpy(), boxes.cpu().numpy(), valid.cpu().numpy())  # (B, F)
+        self.last_output["floor_scan_m"] = torch.as_tensor(scan)
+        return torch.as_tensor(scan)
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast(self.slot_vocab_ids.device):

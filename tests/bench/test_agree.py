@@ -60,8 +60,12 @@ def test_free_space_errors_stand_beside_a_per_column_constant():
 def test_a_checkpoint_with_the_free_space_head_is_scored_on_it(tmp_path):
     ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64, aux_free_space_loss_weight=1.0)
     out = agree.run(agree.AgreeConfig(f"{ckpt}@fallback_stop=false", "STT", episodes=1, image_size=64, max_steps=8))
-    assert out["free_space"]["steps"] == 8 and out["free_space"]["mae_m"] >= 0
-    assert "| the head |" in agree.format_tables(out)
+    assert out["free_space"]["the head"]["steps"] == 8 and out["free_space"]["the head"]["mae_m"] >= 0
+    assert "| the head |" in agree.format_tables(out) and "the floor scan" not in out["free_space"]
+    spec = f"{ckpt}@fallback_stop=false@steer_free_space=floor"
+    out = agree.run(agree.AgreeConfig(spec, "STT", episodes=1, image_size=64, max_steps=8))
+    assert set(out["free_space"]) == {"the head", "the floor scan"}  # both scans the policy has, scored
+    assert out["free_space"]["the floor scan"]["steps"] == 8 and "| the floor scan |" in agree.format_tables(out)
 
 
 def test_a_short_run_and_bad_config(tmp_path):

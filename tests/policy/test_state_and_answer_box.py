@@ -1,6 +1,6 @@
 """The tiny preset's state_input (measured velocity into the act token), answer_box (the referred row's box into
-the answer token) and history_dropout (whole TVBI histories blanked in training): each does what it says through its
-own input, and a missing state is a clear error."""
+the answer token), history_dropout (whole TVBI histories blanked in training) and state_dropout (the measured velocity
+blanked in training): each does what it says through its own input, and a missing state is a clear error."""
 
 import pytest
 import torch
@@ -41,6 +41,26 @@ def test_state_input_reads_the_current_measured_velocity():
     off = _policy(state_input=False)
     assert not hasattr(off, "p_state")
     torch.testing.assert_close(_waypoints(off, batch), _waypoints(off, moved))
+
+
+def test_state_dropout_blanks_the_velocity_in_training_only():
+    batch = _batch()
+    moved = {**batch, schema.STATE_KEY: batch[schema.STATE_KEY].clone()}
+    moved[schema.STATE_KEY][:, -1] += 1.0
+
+    def trained(policy: RefertrackPolicy, b: dict) -> torch.Tensor:
+        torch.manual_seed(1)  # the same draws of every training-time augmentation for both batches
+        with torch.no_grad():
+            return policy.train().predict_window(b)["waypoints"]
+
+    dropped = _policy(state_input=True, state_dropout=1.0)
+    torch.testing.assert_close(trained(dropped, batch), trained(dropped, moved))  # every sample sees zeros
+    kept = _policy(state_input=True, state_dropout=0.0)
+    assert not torch.allclose(trained(kept, batch), trained(kept, moved))
+    dropped.eval()  # inference always reads it
+    assert not torch.allclose(_waypoints(dropped, batch), _waypoints(dropped, moved))
+    with pytest.raises(ValueError, match="state_dropout must be in \\[0, 1\\]"):
+        tiny_config(state_dropout=1.5)
 
 
 def test_state_input_axes_reads_only_the_named_components():

@@ -56,7 +56,6 @@ EVAL_SWITCHES = {
     "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()],
     "fallback_turn_rate": float,
     "refer_track_bonus": float,
-    "refer_min_prob": float,  # > 0: a referral below this softmax probability becomes <NO_EXIST>
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields
     "stall_detect_steps": int,

@@ -257,9 +257,6 @@ class RefertrackConfig(PreTrainedConfig):
     # id (observation.catalog.track_id, ByteTrack's) is the one this policy last referred to, kept through
     # <NO_EXIST>: the referral sticks to a track unless the frame outweighs the bonus. 0 = the paper's argmax.
     refer_track_bonus: float = 0.0
-    # probability (ours; evaluation and deployment only): a referral whose row the refer softmax gives less than this
-    # becomes <NO_EXIST> (a detector's confidence threshold on the pick). 0 = the paper's argmax.
-    refer_min_prob: float = 0.0
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
     # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
     # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
@@ -593,8 +590,6 @@ class RefertrackConfig(PreTrainedConfig):
                 f"command_horizon must be one of the waypoint steps >= 1 {[s for s in self.waypoint_steps if s >= 1]}, "
                 f"got {self.command_horizon}"
             )
-        if not 0.0 <= self.refer_min_prob < 1.0:  # NaN too
-            raise ValueError(f"refer_min_prob must be in [0, 1) (0 = off), got {self.refer_min_prob}")
         if not self.refer_track_bonus >= 0:  # NaN too
             raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
         if self.fallback_turn_rate < 0:

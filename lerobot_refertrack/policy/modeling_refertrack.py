@@ -924,7 +924,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits = self._track_bonus(logits, track_ids, valid)
-            slot = self._true_slot(true_box, cat, valid) if cfg.refer_from == "ground_truth" else self._pick(logits)
+            slot = self._true_slot(true_box, cat, valid) if cfg.refer_from == "ground_truth" else logits.argmax(-1)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -961,15 +961,6 @@ class RefertrackPolicy(PreTrainedPolicy):
                 self.last_track_id = torch.full_like(chosen, -1)
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
-
-    def _pick(self, logits: torch.Tensor) -> torch.Tensor:
-        """(B,) the argmax of the (B, K+1) refer logits; a person row below ``refer_min_prob`` becomes <NO_EXIST>."""
-        slot = logits.argmax(-1)
-        if self.config.refer_min_prob > 0:
-            k = self.config.num_slots
-            weak = logits.float().softmax(-1).gather(1, slot[:, None])[:, 0] < self.config.refer_min_prob  # (B,)
-            slot = torch.where(weak & (slot < k), torch.full_like(slot, k), slot)
-        return slot
 
     def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(B,) the valid catalog row equal to the ground-truth target box ``true`` (B, 4), K (<NO_EXIST>) when that

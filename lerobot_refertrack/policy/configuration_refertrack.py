@@ -368,6 +368,10 @@ class RefertrackConfig(PreTrainedConfig):
     # --- loss ---
     waypoint_loss_weight: float = 10.0  # alpha in alpha*MSE(waypoints) + CE(refer) + CE(text)
     refer_loss_weight: float = 1.0  # weight of CE(refer token)
+    # (ours, training; 0 = off) the refer CE of rows labelled <NO_EXIST> while the current catalog holds someone (the
+    # target hidden, others in view) is weighted 1 + this: the closed-loop identity switches of DT and AT are
+    # confident referrals to a distractor while the target is out of the catalog
+    refer_absent_weight: float = 0.0
     text_loss_weight: float = 1.0  # weight of CE(text), Refer-QA samples only
     # "sum_axes": squared errors summed over (x, y, theta), averaged over valid waypoints: the paper's and the
     # reference code's L_nav. "mean": also averaged over the 3 axes (a third of it; this repo's loss before issue 11).
@@ -508,6 +512,8 @@ class RefertrackConfig(PreTrainedConfig):
             )
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
+        if not self.refer_absent_weight >= 0:  # NaN too
+            raise ValueError(f"refer_absent_weight must be >= 0 (0 = off), got {self.refer_absent_weight}")
         if self.aux_attribute_loss_weight < 0:
             raise ValueError(f"aux_attribute_loss_weight must be >= 0, got {self.aux_attribute_loss_weight}")
         if self.aux_attribute_loss_weight > 0 and self.catalog_appearance != "roi":

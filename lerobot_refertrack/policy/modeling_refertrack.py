@@ -555,7 +555,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         logs["loss_waypoint"] = mse.item()
 
         if cfg.use_refer_cot:
-            ce = F.cross_entropy(out["refer_logits"], out["slot_label"])
+            ce = F.cross_entropy(out["refer_logits"], out["slot_label"], reduction="none")  # (B,)
+            if cfg.refer_absent_weight > 0:  # <NO_EXIST> with people in view: the hidden target among others
+                absent = (out["slot_label"] == cfg.num_slots) & out["people_shown"]  # (B,)
+                ce = ce * (1.0 + cfg.refer_absent_weight * absent.float())
+            ce = ce.mean()
             loss = loss + cfg.refer_loss_weight * ce
             logs["loss_refer"] = ce.item()
             logs["refer_acc"] = (out["refer_logits"].argmax(-1) == out["slot_label"]).float().mean().item()
@@ -757,6 +761,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             )
         # the label also without Refer-CoT: the attribute loss reads the target's RoI row
         result = {"is_qa": is_qa, "cropped": cropped, "roi": roi, "slot_label": slot_label}
+        result["people_shown"] = valid_all[:, -1].sum(-1) > 0  # (B,) the current catalog holds someone
         state = self._state(batch, b, dev)
         free = result["free_space"] = self._free_space(cur_fmap)  # (B, F) or None
         if not cfg.use_refer_cot:

@@ -862,34 +862,37 @@ class RefertrackPolicy(PreTrainedPolicy):
         floor colour's votes live per env until reset()."""
         if self.floor is None or self.floor.batch_size != b or self.floor.config != self.config.floor_scan():
             self.floor = FloorScan(self.config.floor_scan(), b)
-        images = torch.as_tensor(batch[schema.IMAGE_KEY]).float().reshape(b, *batch[schema.IMAGE_KEY].shape[-3:])
-        boxes = torch.as_tensor(batch[schema.CATALOG_BOXES_KEY]).float().reshape(b, -1, 4)  # (B, K, 4)
-        valid = batch.get(schema.CATALOG_VALID_KEY)
-        valid = (boxes.abs().sum(-1) > 0).float() if valid is None else torch.as_tensor(valid).float().reshape(b, -1)
-        scan = self.floor(images.cpu().numpy(), boxes.cpu().numpy(), valid.cpu().numpy())  # (B, F)
-        self.last_output["floor_scan_m"] = torch.as_tensor(scan)
-        return torch.as_tensor(scan)
+        images, cat, valid = self._frame(batch)  # (B, 3, h, w), (B, K, 4), (B, K)
+        scan = torch.as_tensor(self.floor(images.cpu().numpy(), cat.cpu().numpy(), valid.cpu().numpy()))  # (B, F)
+        self.last_output["floor_scan_m"] = scan
+        return scan
 
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast(self.slot_vocab_ids.device):
             waypoints, stop = self._stream_step(batch)
         return waypoints.float(), stop
 
-    def _stream_step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        cfg = self.config
+    def _frame(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """This streaming step's checked (B, 3, h, w) images in [0, 1], (B, K, 4) catalog and (B, K) validity (an
+        unbatched frame and catalog get B = 1)."""
         images = batch[schema.IMAGE_KEY].float()
         if images.dim() == 3:
             images = images.unsqueeze(0)
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"{schema.IMAGE_KEY} must be (B, 3, h, w) at inference, got {tuple(images.shape)}")
         check_finite(images, schema.IMAGE_KEY)
-        b, dev = images.shape[0], images.device
-        cat = batch[schema.CATALOG_BOXES_KEY].float().to(dev)
+        cat = batch[schema.CATALOG_BOXES_KEY].float().to(images.device)
         valid = batch.get(schema.CATALOG_VALID_KEY)
-        valid = (cat.abs().sum(-1) > 0).float() if valid is None else valid.float().to(dev)
+        valid = (cat.abs().sum(-1) > 0).float() if valid is None else valid.float().to(images.device)
         cat = cat.unsqueeze(0) if cat.dim() == 2 else cat  # an unbatched (K, 4) catalog
         valid = valid.unsqueeze(0) if valid.dim() == 1 else valid
-        check_catalog(cat, valid, cfg.num_slots, schema.CATALOG_BOXES_KEY)
+        check_catalog(cat, valid, self.config.num_slots, schema.CATALOG_BOXES_KEY)
+        return images, cat, valid
+
+    def _stream_step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.config
+        images, cat, valid = self._frame(batch)
+        b, dev = images.shape[0], images.device
         track_ids = batch.get(schema.CATALOG_TRACK_ID_KEY)  # (B, K) tracker ids, -1 for padding; None: no tracker
         track_ids = None if track_ids is None else track_ids.to(dev).long().view(b, -1)
         true_box = None  # (B, 4) the env's target row, read once for tvbi_boxes and refer_from 'ground_truth'

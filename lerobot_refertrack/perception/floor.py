@@ -29,6 +29,13 @@ import numpy as np
 from lerobot_refertrack import schema
 
 
+def column_bearings(columns: int, hfov_deg: float) -> np.ndarray:
+    """(columns,) pinhole bearings (radians, left positive) of the centres of ``columns`` equal image column strips
+    of a camera with horizontal field of view ``hfov_deg``: the geometry of the free-space label and of this scan."""
+    u = (np.arange(columns) + 0.5) / columns  # (F,) strip centres in [0, 1]
+    return np.arctan((1.0 - 2.0 * u) * math.tan(math.radians(hfov_deg) / 2))
+
+
 @dataclass(frozen=True)
 class FloorScanConfig:
     columns: int = schema.FREE_SPACE_COLUMNS  # image column strips, left to right (the label's width)
@@ -70,8 +77,7 @@ class FloorScanConfig:
 
     def bearings(self) -> np.ndarray:
         """(F,) radians of the strips' centres relative to the heading, left (positive) to right."""
-        u = (np.arange(self.columns) + 0.5) / self.columns  # (F,) strip centres in [0, 1]
-        return np.arctan((1.0 - 2.0 * u) * math.tan(math.radians(self.hfov_deg) / 2))
+        return column_bearings(self.columns, self.hfov_deg)
 
     def row_distances(self, height: int) -> np.ndarray:
         """(height,) forward ground distance (m) of each image row's centre, inf at and above the horizon."""

@@ -12,12 +12,12 @@ metres along the ray to the first occupied cell (or the grid's edge), clipped at
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from lerobot_refertrack import schema
+from lerobot_refertrack.perception.floor import column_bearings
 from lerobot_refertrack.sim.state import SimState
 
 
@@ -37,8 +37,7 @@ class FreeSpaceConfig:
 
     def bearings(self) -> np.ndarray:
         """(F,) radians relative to the robot's heading, left (positive) to right."""
-        u = (np.arange(self.columns) + 0.5) / self.columns  # (F,) column centres in [0, 1]
-        return np.arctan((1.0 - 2.0 * u) * math.tan(math.radians(self.hfov_deg) / 2))
+        return column_bearings(self.columns, self.hfov_deg)
 
 
 def free_space(state: SimState, config: FreeSpaceConfig = FreeSpaceConfig()) -> np.ndarray:

@@ -173,6 +173,11 @@ class FloorScan:
             raise ValueError(
                 f"floor scan images must be finite (B={self.batch_size}, 3, H, W) in [0, 1], got {images.shape}"
             )
+        if images.min() < 0 or images.max() > 1:
+            raise ValueError(
+                f"floor scan images must be in [0, 1] (divide uint8 frames by 255), got values in "
+                f"[{images.min():.3g}, {images.max():.3g}]"
+            )
         boxes, valid = np.asarray(boxes, dtype=np.float32), np.asarray(valid, dtype=np.float32)
         if boxes.shape[0] != self.batch_size or boxes.shape[-1] != 4 or valid.shape != boxes.shape[:2]:
             raise ValueError(

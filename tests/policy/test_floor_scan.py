@@ -117,6 +117,7 @@ def test_on_the_simulator_it_tracks_the_true_scan():
         (np.zeros((1, 4, H, W)), np.zeros((1, 1, 4)), r"\(B=1, 3, H, W\)"),
         (np.full((1, 3, H, W), np.nan), np.zeros((1, 1, 4)), "must be finite"),
         (np.zeros((1, 3, H, W)), np.zeros((1, 1, 3)), r"\(B=1, K, 4\) boxes"),
+        (np.full((1, 3, H, W), 255.0), np.zeros((1, 1, 4)), r"in \[0, 1\] \(divide uint8 frames by 255\)"),
     ],
 )
 def test_bad_input_is_refused(images, boxes, match):

@@ -8,11 +8,11 @@ the free-space steering (``avoid.py``) can read it instead of the true scan (``s
 
 The floor's colour is learned per episode, not given: in every frame, each column strip's bottom rows (people's
 boxes left out) give a candidate colour, scored by how much of the image below the horizon has it minus
-``above_penalty`` times how much above the horizon has it (the floor never shows above the horizon of a level
-camera; walls do). Scores are summed per colour bin over the episode, and the bin with the largest sum is the floor.
-People are not obstacles here, as in the label: rows inside a catalog box are skipped.
+``above_penalty`` times how much above the horizon has it (the floor never shows above the horizon, the row set by
+the camera's pitch; walls do). Scores are summed per colour bin over the episode, and the bin with the largest sum
+is the floor. People are not obstacles here, as in the label: rows inside a catalog box are skipped.
 
-Limits: a floor of one colour (a patterned or textured floor breaks it), a level camera over a flat floor, and no
+Limits: a floor of one colour (a patterned or textured floor breaks it), a camera without roll over a flat floor, and no
 floor closer than the bottom row's ground distance (``h / tan(pitch + vfov / 2)``, 1.2 m for the sim's level camera
 at 1.2 m): an obstacle nearer than that fills the bottom row and reads as ``near_fraction`` of that distance. 0.6 is
 the median of the true scan's ratio there, on IBVS rollouts of 24 training-seed episodes (not the val suites); 0
@@ -122,9 +122,9 @@ class FloorScan:
         """Adds this frame's candidate floor colours (one per strip) to env ``b``'s votes."""
         cfg = self.config
         h, w, _ = image.shape
-        horizon = h // 2
+        horizon = int(np.isinf(cfg.row_distances(h)).sum())  # rows above the horizon (h // 2 for a level camera)
         below, above = image[horizon:][~people[horizon:]], image[:horizon][~people[:horizon]]  # (n, 3) each
-        half = horizon * w  # pixels per half image, people's included: shares of the whole half
+        half = h * w / 2  # pixels per half image, people's included: shares of the image
         edges = np.linspace(0, w, cfg.columns + 1).astype(int)
         for c0, c1 in zip(edges[:-1], edges[1:], strict=True):
             keep = ~people[-cfg.ref_rows :, c0:c1]

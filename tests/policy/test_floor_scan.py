@@ -55,6 +55,15 @@ def test_the_floor_edge_row_gives_the_floor_plane_distance_per_column():
     assert scan.max() == CFG.max_range_m and scan.min() < 2.5  # near walls and the clipped far ones both read
 
 
+def test_a_pitched_camera_moves_the_horizon_and_the_distances():
+    pitched = FloorScanConfig(camera_pitch_deg=10.0)
+    fy = (H / 2) / math.tan(math.radians(pitched.vfov_deg) / 2)
+    assert np.isinf(pitched.row_distances(H)).sum() == math.ceil(H / 2 - fy * math.tan(math.radians(10.0)) - 0.5)
+    scan = FloorScan(pitched)(_room([40] * CFG.columns)[None], np.zeros((1, 1, 4)), np.zeros((1, 1)))[0]
+    forward = pitched.camera_height_m / math.tan(math.radians(10.0) + math.atan((40 + 0.5 - H / 2) / fy))
+    np.testing.assert_allclose(scan, np.minimum(forward / np.cos(pitched.bearings()), 4.0), rtol=1e-5)
+
+
 def test_no_floor_in_the_bottom_row_reads_the_nearest_visible_distance_and_a_wall_votes_nothing():
     tops = [44] * CFG.columns
     image = _room(tops)

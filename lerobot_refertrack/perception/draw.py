@@ -8,6 +8,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from lerobot_refertrack.perception.floor import strip_edges
+
 SLOT_COLOUR = (200, 200, 200)  # RGB of an unchosen catalog slot
 CHOSEN_COLOUR = (40, 230, 40)  # RGB of the referred slot
 NO_EXIST_COLOUR = (230, 60, 40)  # RGB of the caption when the answer is <NO_EXIST>
@@ -57,7 +59,7 @@ def draw_free_space(img: np.ndarray, free_m: np.ndarray, range_m: float) -> np.n
     h, w = img.shape[:2]
     strip = int(FREE_SPACE_STRIP * h)
     near = 1.0 - np.clip(free / range_m, 0.0, 1.0)  # (F,) 0 = free, 1 = blocked at the robot
-    edges = np.linspace(0, w, len(free) + 1).astype(int)
+    edges = strip_edges(w, len(free))
     for c, n in enumerate(near):
         top = h - int(round(n * strip))
         if top < h:

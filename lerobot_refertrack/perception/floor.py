@@ -36,6 +36,11 @@ def column_bearings(columns: int, hfov_deg: float) -> np.ndarray:
     return np.arctan((1.0 - 2.0 * u) * math.tan(math.radians(hfov_deg) / 2))
 
 
+def strip_edges(width: int, columns: int) -> np.ndarray:
+    """(columns + 1,) pixel edges of ``columns`` equal column strips of an image ``width`` pixels wide."""
+    return np.linspace(0, width, columns + 1).astype(int)
+
+
 @dataclass(frozen=True)
 class FloorScanConfig:
     columns: int = schema.FREE_SPACE_COLUMNS  # image column strips, left to right (the label's width)
@@ -118,14 +123,14 @@ class FloorScan:
         weight, total = max(votes.values(), key=lambda v: v[0])
         return total / weight
 
-    def _vote(self, b: int, image: np.ndarray, people: np.ndarray) -> None:
-        """Adds this frame's candidate floor colours (one per strip) to env ``b``'s votes."""
+    def _vote(self, b: int, image: np.ndarray, people: np.ndarray, ground: np.ndarray, edges: np.ndarray) -> None:
+        """Adds this frame's candidate floor colours (one per strip) to env ``b``'s votes; ``ground`` (H,) the rows'
+        floor distances, ``edges`` the strips' pixel edges."""
         cfg = self.config
         h, w, _ = image.shape
-        horizon = int(np.isinf(cfg.row_distances(h)).sum())  # rows above the horizon (h // 2 for a level camera)
+        horizon = int(np.isinf(ground).sum())  # rows above the horizon (h // 2 for a level camera)
         below, above = image[horizon:][~people[horizon:]], image[:horizon][~people[:horizon]]  # (n, 3) each
         half = h * w / 2  # pixels per half image, people's included: shares of the image
-        edges = np.linspace(0, w, cfg.columns + 1).astype(int)
         for c0, c1 in zip(edges[:-1], edges[1:], strict=True):
             keep = ~people[-cfg.ref_rows :, c0:c1]
             if keep.sum() < cfg.min_ref_pixels:
@@ -139,18 +144,18 @@ class FloorScan:
                 weight, total = self.votes[b].get(key, (0.0, np.zeros(3)))
                 self.votes[b][key] = (weight + score, total + score * cand)
 
-    def _scan(self, image: np.ndarray, people: np.ndarray, floor: np.ndarray | None) -> np.ndarray:
+    def _scan(
+        self, image: np.ndarray, people: np.ndarray, floor: np.ndarray | None, ground: np.ndarray, edges: np.ndarray
+    ) -> np.ndarray:
         """(F,) metres for one (H, W, 3) frame in [0, 1] whose floor colour is ``floor``; without one, and where a
         strip's bottom row is not floor, ``near_fraction`` of the bottom row's distance (the nearest seen)."""
         cfg = self.config
-        h, w, _ = image.shape
-        ground = cfg.row_distances(h)  # (H,)
+        h = image.shape[0]
         slant = 1.0 / np.cos(cfg.bearings())  # (F,) ray length per metre forward
         near = np.clip(cfg.near_fraction * ground[-1] * slant, 0.0, cfg.max_range_m).astype(np.float32)  # (F,)
         if floor is None:
             return near
         is_floor = np.abs(image - floor).max(-1) < cfg.color_tol  # (H, W)
-        edges = np.linspace(0, w, cfg.columns + 1).astype(int)
         out = np.empty(cfg.columns, dtype=np.float32)
         for c, (c0, c1) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
             known = (~people[:, c0:c1]).sum(1)  # (H,) pixels per row outside people's boxes
@@ -185,9 +190,11 @@ class FloorScan:
                 f"{boxes.shape} and {valid.shape}"
             )
         out = np.empty((self.batch_size, self.config.columns), dtype=np.float32)
+        h, w = images.shape[-2:]
+        ground, edges = self.config.row_distances(h), strip_edges(w, self.config.columns)  # (H,), (F + 1,)
         for b in range(self.batch_size):
             image = images[b].transpose(1, 2, 0)  # (H, W, 3)
-            people = person_mask(image.shape[:2], boxes[b], valid[b])
-            self._vote(b, image, people)
-            out[b] = self._scan(image, people, self.floor_colour(b))
+            people = person_mask((h, w), boxes[b], valid[b])
+            self._vote(b, image, people, ground, edges)
+            out[b] = self._scan(image, people, self.floor_colour(b), ground, edges)
         return out

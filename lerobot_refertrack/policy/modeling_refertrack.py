@@ -27,7 +27,7 @@ from torch import nn
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.avoid import steer
-from lerobot_refertrack.perception.floor import FloorScan
+from lerobot_refertrack.perception.floor import FloorScan, column_bearings
 from lerobot_refertrack.policy import bundle
 from lerobot_refertrack.policy.augment import refer_crop
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
@@ -60,7 +60,6 @@ from lerobot_refertrack.policy.track_cue import TrackCue, box_iou
 from lerobot_refertrack.policy.validation import check_catalog, check_finite, target_box_of
 from lerobot_refertrack.policy.vision import VisionTower, boxes_to_square, precision_context, torch_dtype
 from lerobot_refertrack.policy.wrong_track import distractor_track
-from lerobot_refertrack.sim.free_space import FreeSpaceConfig
 from lerobot_refertrack.sim.instructions import is_first_seen
 from lerobot_refertrack.stall import StallRecovery
 
@@ -818,9 +817,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         steering = cfg.steering()
         if steering is not None:  # a drive into what the free-space scan shows turns onto free floor (avoid.py)
             scan = self._scan(batch, cmd.shape[0])  # (B, F) metres
-            bearings = FreeSpaceConfig(
-                columns=cfg.free_space_columns, max_range_m=cfg.free_space_range_m, hfov_deg=cfg.free_space_hfov_deg
-            ).bearings()  # (F,)
+            bearings = column_bearings(cfg.free_space_columns, cfg.free_space_hfov_deg)  # (F,) the scan's columns
             sent, steered = steer(cmd.detach().cpu().numpy(), scan.cpu().numpy(), bearings, steering)  # (B, 3), (B,)
             cmd = torch.as_tensor(sent, dtype=cmd.dtype, device=cmd.device)
             self.last_output["steered"] = torch.as_tensor(steered)

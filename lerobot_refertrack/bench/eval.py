@@ -5,7 +5,8 @@ Methods are checkpoints (a saved refertrack policy directory, optionally ``label
 checkpoint spelled ``path@gtbox`` (``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes":
 the env exposes the target's catalog box and the policy feeds it back as TVBI instead of the row it referred to
 (``RefertrackConfig.tvbi_boxes``). ``path@command_horizon=4``, ``path@fallback_stop=false``,
-``path@fallback_turn_rate=1.0``, ``path@refer_track_bonus=2`` and ``path@stall_backout_steps=4`` (the stall recovery
+``path@fallback_turn_rate=1.0``, ``path@refer_track_bonus=2``, ``path@refer_gate_min_cos=0.7`` (the appearance gate of
+``policy/appearance_gate.py``) and ``path@stall_backout_steps=4`` (the stall recovery
 of ``stall.py``; the baselines ``ibvs_stall`` and ``servo_stall`` have it too) and
 ``path@steer_free_space=predicted`` (or ``ground_truth``, the env's true scan: the free-space steering of ``avoid.py``)
 set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
@@ -56,6 +57,8 @@ EVAL_SWITCHES = {
     "fallback_stop": lambda v: {"true": True, "false": False}[v.lower()],
     "fallback_turn_rate": float,
     "refer_track_bonus": float,
+    "refer_gate_min_cos": float,  # > 0: the appearance gate (policy/appearance_gate.py), with its template steps
+    "refer_gate_template_steps": int,
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields
     "stall_detect_steps": int,

@@ -257,6 +257,11 @@ class RefertrackConfig(PreTrainedConfig):
     # id (observation.catalog.track_id, ByteTrack's) is the one this policy last referred to, kept through
     # <NO_EXIST>: the referral sticks to a track unless the frame outweighs the bonus. 0 = the paper's argmax.
     refer_track_bonus: float = 0.0
+    # cosine (ours; evaluation and deployment only, policy/appearance_gate.py): a referral whose RoI token has a
+    # cosine similarity below this with the mean of the episode's first refer_gate_template_steps referred rows' RoI
+    # tokens becomes <NO_EXIST> (needs catalog_appearance 'roi'). 0 = off (the paper's argmax).
+    refer_gate_min_cos: float = 0.0
+    refer_gate_template_steps: int = 5
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
     # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
     # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
@@ -600,6 +605,16 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
         if self.fallback_turn_rate < 0:
             raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
+        if self.refer_gate_min_cos != 0:
+            if not 0 < self.refer_gate_min_cos < 1:  # NaN too
+                raise ValueError(f"refer_gate_min_cos must be in (0, 1) (0 = off), got {self.refer_gate_min_cos}")
+            if self.catalog_appearance != "roi" or not self.use_refer_cot:
+                raise ValueError(
+                    "refer_gate_min_cos > 0 reads the referred rows' RoI tokens: it needs catalog_appearance='roi' "
+                    f"and use_refer_cot=True, got {self.catalog_appearance!r} and {self.use_refer_cot}"
+                )
+        if self.refer_gate_template_steps < 1:
+            raise ValueError(f"refer_gate_template_steps must be >= 1, got {self.refer_gate_template_steps}")
         if self.refer_from not in REFER_FROM:
             raise ValueError(f"refer_from must be one of {list(REFER_FROM)}, got {self.refer_from!r}")
         if self.refer_from == "ground_truth" and not self.use_refer_cot:

@@ -29,6 +29,7 @@ from lerobot_refertrack import schema
 from lerobot_refertrack.avoid import steer
 from lerobot_refertrack.perception.floor import FloorScan, column_bearings
 from lerobot_refertrack.policy import bundle
+from lerobot_refertrack.policy.appearance_gate import AppearanceGate
 from lerobot_refertrack.policy.augment import refer_crop
 from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
 from lerobot_refertrack.policy.feature_cache import CACHED_COARSE_KEY, CACHED_FINE_KEY
@@ -246,6 +247,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_output: dict[str, torch.Tensor] = {}
         self.stall: StallRecovery | None = None  # the running episodes' stall recovery (stall_backout_steps > 0)
         self.floor: FloorScan | None = None  # the running episodes' floor-colour votes (steer_free_space "floor")
+        self.gate: AppearanceGate | None = None  # the running episodes' appearance templates (refer_gate_min_cos)
 
     # ------------------------------------------------------------------ precision, saving, loading
     def _autocast(self, device: torch.device):
@@ -314,6 +316,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_track_id = None
         self.stall = None  # a fresh stall recovery at the next select_action
         self.floor = None  # fresh floor-colour votes at the next select_action (steer_free_space 'floor')
+        self.gate = None  # fresh appearance templates at the next step (refer_gate_min_cos)
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -892,6 +895,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         b, dev = images.shape[0], images.device
         track_ids = batch.get(schema.CATALOG_TRACK_ID_KEY)  # (B, K) tracker ids, -1 for padding; None: no tracker
         track_ids = None if track_ids is None else track_ids.to(dev).long().view(b, -1)
+        gate_cos = None  # (B,) the appearance gate's cosines (refer_gate_min_cos)
         true_box = None  # (B, 4) the env's target row, read once for tvbi_boxes and refer_from 'ground_truth'
         if cfg.needs_target_box:
             why = "tvbi_boxes='ground_truth'" if cfg.tvbi_boxes == "ground_truth" else "refer_from='ground_truth'"
@@ -929,7 +933,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits = self._track_bonus(logits, track_ids, valid)
-            slot = self._true_slot(true_box, cat, valid) if cfg.refer_from == "ground_truth" else logits.argmax(-1)
+            if cfg.refer_from == "ground_truth":
+                slot = self._true_slot(true_box, cat, valid)
+            else:
+                slot, gate_cos = self._appearance_gate(logits.argmax(-1), roi)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -956,6 +963,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        if gate_cos is not None:
+            self.last_output["gate_cos"] = gate_cos  # (B,) NaN: no referral or no template yet
         if free is not None:
             self.last_output["free_space_m"] = free * cfg.free_space_range_m  # (B, F) metres
         if track_ids is not None:  # the tracker id of the chosen person, -1 for <NO_EXIST>
@@ -966,6 +975,20 @@ class RefertrackPolicy(PreTrainedPolicy):
                 self.last_track_id = torch.full_like(chosen, -1)
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
+
+    def _appearance_gate(
+        self, slot: torch.Tensor, roi: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B,) referred slots -> the same with the referrals the appearance gate declines set to <NO_EXIST>, and
+        the (B,) cosines to the templates (``refer_gate_min_cos``; unchanged and None when it is 0)."""
+        cfg = self.config
+        if cfg.refer_gate_min_cos == 0:
+            return slot, None
+        b = slot.shape[0]
+        args = (cfg.refer_gate_min_cos, cfg.refer_gate_template_steps, b)
+        if self.gate is None or (self.gate.min_cos, self.gate.template_steps, self.gate.batch_size) != args:
+            self.gate = AppearanceGate(*args)
+        return self.gate(slot, roi)
 
     def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(B,) the valid catalog row equal to the ground-truth target box ``true`` (B, 4), K (<NO_EXIST>) when that

@@ -13,7 +13,8 @@ accepted referrals drifts towards the distractors it lets through (measured, REA
 It is a re-identification check in the sense of appearance-based trackers (e.g. DeepSORT's appearance descriptor gate),
 with the policy's features instead of a separate re-ID network. It cannot tell apart people who look the same (AT's
 distractors), and it declines the target when its appearance changes beyond ``min_cos`` (pose, distance, partial
-occlusion).
+occlusion). With ``keep`` (``refer_gate_keep_track``) a referral to the tracker id the policy referred to last passes
+whatever its cosine: only a change of track is checked, as a tracker re-identifies only the tracks it lost.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import torch.nn.functional as F
 
 
 class AppearanceGate:
-    """Per-env appearance templates of B running episodes; ``reset()`` forgets them."""
+    """Per-env appearance templates of B running episodes (a new gate for new episodes)."""
 
     def __init__(self, min_cos: float, template_steps: int, batch_size: int) -> None:
         if not 0 < min_cos < 1:  # NaN too
@@ -34,13 +35,12 @@ class AppearanceGate:
         self.template: torch.Tensor | None = None  # (B, D) sum of the first referrals' unit RoI tokens
         self.count = torch.zeros(batch_size, dtype=torch.long)  # (B,) referrals in the template so far
 
-    def reset(self) -> None:
-        self.template = None
-        self.count = torch.zeros(self.batch_size, dtype=torch.long)
-
-    def __call__(self, slot: torch.Tensor, roi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """slot (B,) referred rows, K = <NO_EXIST>; roi (B, K, D) the rows' RoI tokens -> (B,) slots with the declined
-        referrals set to K, and (B,) the cosine of each referral to its template (NaN: none, or no template yet)."""
+    def __call__(
+        self, slot: torch.Tensor, roi: torch.Tensor, keep: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """slot (B,) referred rows, K = <NO_EXIST>; roi (B, K, D) the rows' RoI tokens; keep (B,) bool, referrals
+        passed whatever their cosine (the continuing track) -> (B,) slots with the declined referrals set to K, and
+        (B,) the cosine of each referral to its template (NaN: none, or no template yet)."""
         b, k, d = roi.shape
         if slot.shape != (b,) or b != self.batch_size:
             raise ValueError(
@@ -59,4 +59,6 @@ class AppearanceGate:
         self.template = self.template + v * building.unsqueeze(-1).to(v.dtype)
         self.count = (count + building.long()).cpu()
         declined = referred & ready & (cos < self.min_cos)
+        if keep is not None:
+            declined = declined & ~keep.to(slot.device)
         return torch.where(declined, torch.full_like(slot, k), slot), cos

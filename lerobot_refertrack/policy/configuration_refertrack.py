@@ -262,6 +262,9 @@ class RefertrackConfig(PreTrainedConfig):
     # tokens becomes <NO_EXIST> (needs catalog_appearance 'roi'). 0 = off (the paper's argmax).
     refer_gate_min_cos: float = 0.0
     refer_gate_template_steps: int = 5
+    # and with this, a referral to the tracker id referred to last (observation.catalog.track_id) passes the gate
+    # whatever its cosine: only a change of track is checked
+    refer_gate_keep_track: bool = False
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
     # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
     # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
@@ -613,6 +616,8 @@ class RefertrackConfig(PreTrainedConfig):
                     "refer_gate_min_cos > 0 reads the referred rows' RoI tokens: it needs catalog_appearance='roi' "
                     f"and use_refer_cot=True, got {self.catalog_appearance!r} and {self.use_refer_cot}"
                 )
+        if self.refer_gate_keep_track and self.refer_gate_min_cos == 0:
+            raise ValueError("refer_gate_keep_track=True changes the appearance gate: it needs refer_gate_min_cos > 0")
         if self.refer_gate_template_steps < 1:
             raise ValueError(f"refer_gate_template_steps must be >= 1, got {self.refer_gate_template_steps}")
         if self.refer_from not in REFER_FROM:

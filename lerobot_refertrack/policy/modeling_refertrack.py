@@ -936,7 +936,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             if cfg.refer_from == "ground_truth":
                 slot = self._true_slot(true_box, cat, valid)
             else:
-                slot, gate_cos = self._appearance_gate(logits.argmax(-1), roi)
+                slot, gate_cos = self._appearance_gate(logits.argmax(-1), roi, track_ids)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -977,18 +977,28 @@ class RefertrackPolicy(PreTrainedPolicy):
         return waypoints, stop
 
     def _appearance_gate(
-        self, slot: torch.Tensor, roi: torch.Tensor | None
+        self, slot: torch.Tensor, roi: torch.Tensor | None, track_ids: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B,) referred slots -> the same with the referrals the appearance gate declines set to <NO_EXIST>, and
         the (B,) cosines to the templates (``refer_gate_min_cos``; unchanged and None when it is 0)."""
         cfg = self.config
         if cfg.refer_gate_min_cos == 0:
             return slot, None
-        b = slot.shape[0]
+        b, k = slot.shape[0], roi.shape[1]
         args = (cfg.refer_gate_min_cos, cfg.refer_gate_template_steps, b)
         if self.gate is None or (self.gate.min_cos, self.gate.template_steps, self.gate.batch_size) != args:
             self.gate = AppearanceGate(*args)
-        return self.gate(slot, roi)
+        keep = None  # (B,) the referral continues the last referred track (refer_gate_keep_track)
+        if cfg.refer_gate_keep_track and track_ids is None:
+            raise ValueError(
+                f"refer_gate_keep_track=True needs the tracker ids {schema.CATALOG_TRACK_ID_KEY!r} in the batch "
+                "(evt_track and the detector processor give them); this batch has none"
+            )
+        if cfg.refer_gate_keep_track and self.last_track_id is not None:
+            chosen = track_ids.gather(1, slot.clamp(max=k - 1)[:, None])[:, 0]  # (B,) the referred row's tracker id
+            last = self.last_track_id.to(slot.device)
+            keep = (slot < k) & (chosen == last) & (last >= 0)
+        return self.gate(slot, roi, keep)
 
     def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(B,) the valid catalog row equal to the ground-truth target box ``true`` (B, 4), K (<NO_EXIST>) when that

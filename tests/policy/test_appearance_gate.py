@@ -1,5 +1,6 @@
 """refer_gate_min_cos: the appearance gate keeps the mean RoI direction of an episode's first referrals and declines a
-later referral that does not look like it; <NO_EXIST> and the first referrals pass; reset forgets; bad values named."""
+later referral that does not look like it; <NO_EXIST>, the first referrals and (refer_gate_keep_track) the continuing
+track pass; templates are per env; bad values named."""
 
 import math
 
@@ -34,7 +35,7 @@ def test_first_referrals_build_the_template_and_later_unlike_ones_are_declined()
     assert slot.tolist() == [K] and math.isnan(cos.item())
 
 
-def test_the_template_is_per_env_and_reset_forgets_it():
+def test_the_template_is_per_env():
     gate = AppearanceGate(min_cos=0.5, template_steps=1, batch_size=2)
     roi = torch.stack([torch.stack([A, C, B_]), torch.stack([C, A, B_])])  # (2, K, D)
     gate(torch.tensor([0, 0]), roi)  # env 0's template is A, env 1's is C
@@ -42,10 +43,14 @@ def test_the_template_is_per_env_and_reset_forgets_it():
     assert slot.tolist() == [K, K]
     slot, _ = gate(torch.tensor([0, 0]), roi)
     assert slot.tolist() == [0, 0]
-    gate.reset()
-    gate(torch.tensor([1, 1]), roi)  # new templates: C and A
-    slot, _ = gate(torch.tensor([1, 0]), roi)
-    assert slot.tolist() == [1, K]
+
+
+def test_keep_passes_an_unlike_referral():
+    gate = AppearanceGate(min_cos=0.8, template_steps=1, batch_size=2)
+    roi = torch.stack([_roi(A, B_, C)[0]] * 2)  # (2, K, D)
+    gate(torch.tensor([0, 0]), roi)  # both templates: A
+    slot, cos = gate(torch.tensor([1, 1]), roi, keep=torch.tensor([True, False]))
+    assert slot.tolist() == [1, K] and cos.tolist() == pytest.approx([0.0, 0.0])
 
 
 @pytest.mark.parametrize(
@@ -69,6 +74,7 @@ def test_a_batch_of_another_size_is_refused():
         (dict(refer_gate_min_cos=1.5), "refer_gate_min_cos must be in"),
         (dict(refer_gate_min_cos=0.5, catalog_appearance="none"), "catalog_appearance='roi'"),
         (dict(refer_gate_template_steps=0), "refer_gate_template_steps must be >= 1"),
+        (dict(refer_gate_keep_track=True), "needs refer_gate_min_cos > 0"),
     ],
 )
 def test_bad_config_values_are_named(overrides, match):
@@ -76,39 +82,79 @@ def test_bad_config_values_are_named(overrides, match):
         tiny_config(**overrides)
 
 
-def test_the_policy_declines_exactly_the_referrals_below_the_gate():
-    b, k, steps, min_cos = 2, 4, 6, 0.999
+B, NUM_SLOTS, STEPS, MIN_COS = 2, 4, 8, 0.999
+
+
+def _obs(ep: dict, t: int, track_ids: bool = True) -> dict:
+    """Step t of a test episode as a batch; rows carry tracker ids 10 + row."""
+    obs = {
+        schema.IMAGE_KEY: ep["images"][t],
+        schema.CATALOG_BOXES_KEY: ep["boxes"][t],
+        schema.CATALOG_VALID_KEY: torch.ones(B, NUM_SLOTS),
+        schema.STATE_KEY: ep["state"][t],
+        schema.TASK_KEY: INSTRUCTIONS,
+    }
+    if track_ids:
+        obs[schema.CATALOG_TRACK_ID_KEY] = 10 + torch.arange(NUM_SLOTS).expand(B, -1)
+    return obs
+
+
+def _gated_rollout(**overrides) -> list[dict]:
+    """A tiny policy with the gate at MIN_COS on random frames; per step: argmax, cosines, slots, boxes and the track
+    id referred to before the step."""
     torch.manual_seed(0)
-    policy = RefertrackPolicy(
-        tiny_config(num_slots=k, history_len=4, refer_gate_min_cos=min_cos, refer_gate_template_steps=1)
-    ).eval()
+    cfg = tiny_config(num_slots=NUM_SLOTS, history_len=4, refer_gate_min_cos=MIN_COS, refer_gate_template_steps=1)
+    for key, value in overrides.items():
+        setattr(cfg, key, value)
+    policy = RefertrackPolicy(cfg).eval()
     policy.reset()
-    ep, declined = episode(0, steps, b, k, n_valid=k), 0
-    for t in range(steps):
-        obs = {
-            schema.IMAGE_KEY: ep["images"][t],
-            schema.CATALOG_BOXES_KEY: ep["boxes"][t],
-            schema.CATALOG_VALID_KEY: torch.ones(b, k),
-            schema.STATE_KEY: ep["state"][t],
-            schema.TASK_KEY: INSTRUCTIONS,
-        }
-        policy.select_action(obs)
+    ep, steps = episode(0, STEPS, B, NUM_SLOTS, n_valid=NUM_SLOTS), []
+    for t in range(STEPS):
+        before = None if policy.last_track_id is None else policy.last_track_id.clone()
+        policy.select_action(_obs(ep, t))
         out = policy.last_output
-        argmax, cos = out["refer_logits"].argmax(-1), out["gate_cos"]  # (B,), (B,)
+        steps.append(dict(out, argmax=out["refer_logits"].argmax(-1), before=before))
+    return steps
+
+
+def test_the_policy_declines_exactly_the_referrals_below_the_gate():
+    declined = 0
+    for t, out in enumerate(_gated_rollout()):
+        argmax, cos = out["argmax"], out["gate_cos"]  # (B,), (B,)
         if t == 0:
             assert torch.isnan(cos).all()  # the first referral is the template
-        low = ~torch.isnan(cos) & (cos < min_cos)
-        assert torch.equal(out["slot"], torch.where(low, torch.full_like(argmax, k), argmax))
+        low = ~torch.isnan(cos) & (cos < MIN_COS)
+        assert torch.equal(out["slot"], torch.where(low, torch.full_like(argmax, NUM_SLOTS), argmax))
         assert (out["box"][low] == 0).all()  # a declined referral carries no box (TVBI, planner)
         declined += int(low.sum())
     assert declined > 0  # random frames of random people: their RoI tokens differ beyond 0.999
 
 
+def test_keep_track_declines_only_a_change_of_track():
+    declined = kept = 0
+    for out in _gated_rollout(refer_gate_keep_track=True)[1:]:
+        argmax, cos = out["argmax"], out["gate_cos"]
+        low = ~torch.isnan(cos) & (cos < MIN_COS)
+        same = (10 + argmax) == out["before"]  # (B,) the referral continues the last referred track
+        assert torch.equal(out["slot"], torch.where(low & ~same, torch.full_like(argmax, NUM_SLOTS), argmax))
+        declined += int((low & ~same).sum())
+        kept += int((low & same).sum())
+    assert declined > 0 and kept > 0  # both cases happened
+
+
+def test_keep_track_without_tracker_ids_is_refused():
+    policy = RefertrackPolicy(
+        tiny_config(num_slots=NUM_SLOTS, history_len=4, refer_gate_min_cos=MIN_COS, refer_gate_keep_track=True)
+    ).eval()
+    with pytest.raises(ValueError, match="refer_gate_keep_track=True needs the tracker ids"):
+        policy.select_action(_obs(episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, track_ids=False))
+
+
 def test_the_gate_is_an_evaluation_switch():
     from lerobot_refertrack.bench.eval import split_switches
 
-    _, switches = split_switches("g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3")
-    assert switches == {"refer_gate_min_cos": 0.7, "refer_gate_template_steps": 3}
+    _, switches = split_switches("g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3@refer_gate_keep_track=true")
+    assert switches == {"refer_gate_min_cos": 0.7, "refer_gate_template_steps": 3, "refer_gate_keep_track": True}
     cfg = tiny_config()
     for key, value in switches.items():
         setattr(cfg, key, value)

@@ -57,6 +57,7 @@ EVAL_SWITCHES = {
     "command_horizon": int,
     "fallback_stop": lambda v: BOOL[v.lower()],
     "fallback_turn_rate": float,
+    "refer_centre_gain": float,  # > 0: IBVS's yaw law on the referred box, added to the command
     "refer_track_bonus": float,
     "refer_gate_min_cos": float,  # > 0: the appearance gate (policy/appearance_gate.py), with its template steps
     "refer_gate_template_steps": int,

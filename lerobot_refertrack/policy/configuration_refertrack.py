@@ -253,6 +253,10 @@ class RefertrackConfig(PreTrainedConfig):
     # at this rate towards the side of the frame where it last referred to someone, instead of standing still (a
     # classical tracker's search); never referred yet: it stands still. 0 = the paper's stop.
     fallback_turn_rate: float = 0.0
+    # 1/s (ours; evaluation and deployment only): IBVS's yaw law added to the command's yaw rate while a row is
+    # referred, wz -= gain * the referred box centre's bearing (rad, from free_space_hfov_deg, the camera's field of
+    # view): the referred person is kept nearer the image centre. 0 = off (the waypoints' yaw rate alone).
+    refer_centre_gain: float = 0.0
     # logit units (ours; evaluation and deployment only): added to the refer logit of the catalog row whose tracker
     # id (observation.catalog.track_id, ByteTrack's) is the one this policy last referred to, kept through
     # <NO_EXIST>: the referral sticks to a track unless the frame outweighs the bonus. 0 = the paper's argmax.
@@ -606,6 +610,8 @@ class RefertrackConfig(PreTrainedConfig):
             )
         if not self.refer_track_bonus >= 0:  # NaN too
             raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
+        if not self.refer_centre_gain >= 0:  # NaN too
+            raise ValueError(f"refer_centre_gain must be >= 0 (1/s, 0 = off), got {self.refer_centre_gain}")
         if self.fallback_turn_rate < 0:
             raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
         if self.refer_gate_min_cos != 0:

@@ -814,6 +814,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         cfg = self.config
         cmd = first_command(waypoints, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (B, 3)
         cmd = cmd.masked_fill(stop[:, None], 0.0)
+        if cfg.refer_centre_gain > 0:  # servo the referred box towards the image centre (IBVS's yaw law)
+            box, slot = self.last_output["box"], self.last_output["slot"]  # (B, 4) normalized xyxy, (B,)
+            referred = slot < self.last_output["refer_logits"].shape[-1] - 1  # (B,) not <NO_EXIST>
+            bearing = ((box[:, 0] + box[:, 2]) / 2 - 0.5) * math.radians(cfg.free_space_hfov_deg)  # (B,) rad, + right
+            cmd[:, 2] = cmd[:, 2] - cfg.refer_centre_gain * bearing * referred.to(cmd.dtype)
         if cfg.fallback_turn_rate > 0:  # search: turn in place towards the side the target was last seen on
             side = torch.sign(0.5 - self.last_seen_cx).nan_to_num(0.0)  # (B,) +1 left (wz > 0), 0 never seen
             cmd[:, 2] = torch.where(stop, cfg.fallback_turn_rate * side, cmd[:, 2])

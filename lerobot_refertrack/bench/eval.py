@@ -5,9 +5,10 @@ Methods are checkpoints (a saved refertrack policy directory, optionally ``label
 checkpoint spelled ``path@gtbox`` (``label=path@gtbox``) runs the paper's ablation "TVBI from ground-truth boxes":
 the env exposes the target's catalog box and the policy feeds it back as TVBI instead of the row it referred to
 (``RefertrackConfig.tvbi_boxes``). ``path@command_horizon=4``, ``path@fallback_stop=false``,
-``path@fallback_turn_rate=1.0``, ``path@refer_track_bonus=2``, ``path@refer_gate_min_cos=0.7`` (the appearance gate of
-``policy/appearance_gate.py``) and ``path@stall_backout_steps=4`` (the stall recovery
-of ``stall.py``; the baselines ``ibvs_stall`` and ``servo_stall`` have it too) and
+``path@fallback_turn_rate=1.0``, ``path@refer_centre_gain=1.0`` (IBVS's yaw law on the referred box),
+``path@refer_track_bonus=2``, ``path@refer_gate_min_cos=0.7`` (the appearance gate of ``policy/appearance_gate.py``)
+and ``path@stall_backout_steps=4`` (the stall recovery of ``stall.py``; the baselines ``ibvs_stall`` and
+``servo_stall`` have it too) and
 ``path@steer_free_space=predicted`` (or ``ground_truth``, the env's true scan: the free-space steering of ``avoid.py``)
 set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
 suffixes combine (``path@gtbox@command_horizon=4``). ``path@refer_from=ground_truth`` is a diagnostic: the policy is

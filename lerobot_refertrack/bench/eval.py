@@ -201,6 +201,38 @@ def walls_hide_target(state) -> bool:
     return not line_of_sight(robot, target, state.grid)
 
 
+HIDDEN_CAUSES = ("out_of_view", "walls", "person", "unseen")  # why the target is out of the catalog (hidden_cause)
+
+
+def hidden_cause(state, hfov_deg: float) -> str:
+    """Why the target of ``state`` (a SimState) is out of the catalog, by geometry, the first reason that holds:
+    ``out_of_view`` (its bearing lies outside the camera's ``hfov_deg``), ``walls`` (walls or furniture on the line
+    to it), ``person`` (a nearer person's body covers its bearing), else ``unseen`` (in view with a clear line: the
+    detector missed it or too few of its pixels showed)."""
+    robot = np.asarray(state.robot.position, dtype=float)
+
+    def bearing_and_distance(p: np.ndarray) -> tuple[float, float]:
+        d = np.asarray(p, dtype=float) - robot
+        angle = math.atan2(d[1], d[0]) - state.robot.yaw
+        return math.atan2(math.sin(angle), math.cos(angle)), float(np.hypot(*d))  # rad in (-pi, pi], metres
+
+    target = state.target
+    b_t, d_t = bearing_and_distance(target.position)
+    if abs(b_t) > math.radians(hfov_deg) / 2:
+        return "out_of_view"
+    if walls_hide_target(state):
+        return "walls"
+    half_t = math.atan2(target.radius, max(d_t, 1e-6))  # rad, the target's angular half-width
+    for h in state.humans:
+        if h.is_target:
+            continue
+        b_h, d_h = bearing_and_distance(h.position)
+        gap = abs(math.atan2(math.sin(b_h - b_t), math.cos(b_h - b_t)))
+        if d_h < d_t and gap < half_t + math.atan2(h.radius, max(d_h, 1e-6)):
+            return "person"
+    return "unseen"
+
+
 def sr_standard_error(result: BenchResult) -> float:
     """The standard error of SR in points: sqrt(p (1 - p) / n) * 100."""
     p = result.sr / 100.0
@@ -225,13 +257,18 @@ class EpisodeLog:
     first_following_step: int | None = None  # 1-based step of the first following step
     hidden_run: int = 0  # steps in a row without the target in the catalog, up to now
     walls_at_loss: bool = False  # walls hid the target loss_onset_steps into the current hidden run
+    hidden_cause: str | None = None  # HIDDEN_CAUSES at the first step of the current (or last) hidden run
+    run_cause: str | None = None  # at the start of the current distractor run: the hidden cause or "target_shown"
+    switch_cause: str | None = None  # run_cause of the first distractor run longer than switch_steps (a switch)
     steered: int = 0  # steps whose command the free-space steering changed (steer_free_space, avoid.py)
     stalled: int = 0  # steps after a forward command that the base did not follow (StallRecoveryConfig.stalled)
     last_vx: float = 0.0  # the forward command sent last step
     done: bool = False  # the episode ended: later transitions of its sub-env are frozen replays
     frames: list = field(default_factory=list)  # drawn frames, for the video episodes only
 
-    def refer(self, who: str, target_shown: bool) -> None:
+    def refer(self, who: str, target_shown: bool, switch_steps: int | None = None) -> None:
+        """Counts one step's referral; with ``switch_steps``, the first identity switch's cause is kept (call
+        ``sight`` first, so that ``hidden_cause`` is this step's)."""
         self.steps += 1
         if who == "target":
             self.referred_target += 1
@@ -243,13 +280,25 @@ class EpisodeLog:
             self.none_target_shown += int(target_shown)
         self.distractor_run = self.distractor_run + 1 if who == "distractor" else 0
         self.max_distractor_run = max(self.max_distractor_run, self.distractor_run)
+        if self.distractor_run == 1:
+            self.run_cause = "target_shown" if target_shown else self.hidden_cause
+        if switch_steps is not None and self.distractor_run == switch_steps + 1 and self.switch_cause is None:
+            self.switch_cause = self.run_cause
 
-    def sight(self, in_catalog: bool, walls_hide: Callable[[], bool], onset_steps: int) -> None:
-        """Tracks the current stretch without the target in the catalog; ``walls_hide()`` is asked at its
-        ``onset_steps``-th step."""
+    def sight(
+        self,
+        in_catalog: bool,
+        walls_hide: Callable[[], bool],
+        onset_steps: int,
+        cause: Callable[[], str] | None = None,
+    ) -> None:
+        """Tracks the current stretch without the target in the catalog; ``cause()`` (``hidden_cause``) is asked at
+        its first step, ``walls_hide()`` at its ``onset_steps``-th."""
         self.hidden_run = 0 if in_catalog else self.hidden_run + 1
         if self.hidden_run <= 1:
             self.walls_at_loss = False
+        if self.hidden_run == 1 and cause is not None:
+            self.hidden_cause = cause()
         if self.hidden_run == onset_steps:
             self.walls_at_loss = walls_hide()
 
@@ -293,8 +342,11 @@ class Recorder:
             state = vec.envs[i].unwrapped.sim_state()
             in_catalog = any(slot_identity(boxes[k], state) == "target" for k in np.flatnonzero(valid > 0))
             referred = slot is not None and slot < len(valid) and valid[slot] > 0
-            log.refer(slot_identity(boxes[slot], state) if referred else "none", in_catalog)
-            log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps)
+            hfov = vec.envs[i].unwrapped.cfg.hfov_deg
+            cause = partial(hidden_cause, state, hfov)
+            log.sight(in_catalog, partial(walls_hide_target, state), self.config.loss_onset_steps, cause)
+            who = slot_identity(boxes[slot], state) if referred else "none"
+            log.refer(who, in_catalog, self.config.switch_steps)
             log.steered += int(isinstance(self.method, PolicyMethod) and self.method.steered(i))
             log.stalled += int(STALL.stalled(log.last_vx, float(np.asarray(obs["agent_pos"][i])[0])))
             log.last_vx = float(actions[i][0])
@@ -444,6 +496,8 @@ def evaluate_method(method, split: str, config: EvalConfig) -> list[dict]:
             "max_distractor_run": log.max_distractor_run,
             "first_following_step": log.first_following_step,
             "walls_at_loss": log.walls_at_loss,
+            "hidden_cause": log.hidden_cause,
+            "switch_cause": log.switch_cause,
             "steered": log.steered,
             "stalled": log.stalled,
             "action_clipped": int(f["action_clipped"]),
@@ -498,6 +552,22 @@ def results_table(rows: list[dict], config: EvalConfig) -> str:
                 steps = sum(r.get("steps", 0) for r in sel)
                 share = f"{100.0 * sum(r.get('referred_distractor', 0) for r in sel) / steps:.1f}" if steps else "-"
                 lines.append(f"| {m} | {s} | {failed} | " + " | ".join(str(c) for c in counts) + f" | {share} |")
+    causes = ("target_shown", *HIDDEN_CAUSES)
+    lines += [
+        "",
+        "Identity-switch episodes by where the target was as the switching run began (target shown: in the catalog; "
+        "else why it was out of it, by geometry: out of view, walls, a nearer person over it, unseen = a detector "
+        "miss):",
+        "",
+        "| Method | Split | " + " | ".join(c.replace("_", " ") for c in causes) + " |",
+        "|---|---|" + "---|" * len(causes),
+    ]
+    for m in methods:
+        for s in splits:
+            sel = [r for r in rows if r["method"] == m and r["split"] == s and r["failure"] == "identity_switch"]
+            if sel:
+                counts = [sum(r.get("switch_cause") == c for r in sel) for c in causes]
+                lines.append(f"| {m} | {s} | " + " | ".join(str(c) for c in counts) + " |")
     return "\n".join(lines) + "\n"
 
 

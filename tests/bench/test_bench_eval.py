@@ -38,6 +38,55 @@ def test_a_loss_is_behind_walls_when_they_hide_the_target_at_its_onset():
     assert log.hidden_run == 0 and not log.walls_at_loss
 
 
+def _state(target_xy, others=(), wall_at=None):
+    """A SimState stand-in: the robot at the origin facing +x, a 10 m grid, an optional wall cell, people."""
+    from types import SimpleNamespace
+
+    from lerobot_refertrack.sim.state import OccupancyGrid
+
+    occupied = np.zeros((100, 100), dtype=bool)  # 0.1 m cells from (-5, -5)
+    if wall_at is not None:
+        occupied[int((wall_at[1] + 5) / 0.1), int((wall_at[0] + 5) / 0.1)] = True
+    grid = OccupancyGrid(occupied=occupied, resolution=0.1, origin=np.array([-5.0, -5.0]))
+    person = lambda xy, t: SimpleNamespace(position=np.array(xy, float), radius=0.25, is_target=t)  # noqa: E731
+    humans = (person(target_xy, True), *(person(xy, False) for xy in others))
+    return SimpleNamespace(
+        robot=SimpleNamespace(position=np.zeros(2), yaw=0.0), target=humans[0], humans=humans, grid=grid
+    )
+
+
+def test_hidden_cause_names_the_first_reason_that_holds():
+    cause = bench_eval.hidden_cause
+    assert cause(_state((3.0, 0.0)), 90.0) == "unseen"  # straight ahead, nothing between
+    assert cause(_state((1.0, 2.0)), 90.0) == "out_of_view"  # 63 degrees left of a 90-degree view
+    assert cause(_state((1.0, 2.0)), 150.0) == "unseen"  # inside a wider one
+    assert cause(_state((3.0, 0.0), wall_at=(1.5, 0.02)), 90.0) == "walls"
+    assert cause(_state((3.0, 0.0), others=[(1.5, 0.1)]), 90.0) == "person"  # a nearer body over its bearing
+    assert cause(_state((3.0, 0.0), others=[(4.0, 0.0)]), 90.0) == "unseen"  # behind it, not over it
+    assert cause(_state((3.0, 0.0), others=[(1.5, 1.2)]), 90.0) == "unseen"  # nearer but off its bearing
+    assert cause(_state((3.0, 0.0), others=[(1.5, 0.1)], wall_at=(1.0, 0.02)), 90.0) == "walls"  # walls first
+
+
+def test_a_switch_keeps_where_the_target_was_as_its_run_began():
+    log = bench_eval.EpisodeLog(seed=0, instruction="x")
+    causes = iter(["person", "out_of_view"])
+    # target shown, then hidden (cause "person") with a 3-step distractor run: a switch at switch_steps=2
+    for in_catalog, who in [(True, "target"), (False, "distractor"), (False, "distractor"), (False, "distractor")]:
+        log.sight(in_catalog, lambda: False, onset_steps=5, cause=lambda: next(causes))
+        log.refer(who, in_catalog, switch_steps=2)
+    assert (log.hidden_cause, log.switch_cause) == ("person", "person")
+    # a later hidden run with another cause and another switch: the first switch's cause stays
+    for in_catalog, who in [(True, "target"), (False, "distractor"), (False, "distractor"), (False, "distractor")]:
+        log.sight(in_catalog, lambda: False, onset_steps=5, cause=lambda: next(causes))
+        log.refer(who, in_catalog, switch_steps=2)
+    assert (log.hidden_cause, log.switch_cause) == ("out_of_view", "person")
+    shown = bench_eval.EpisodeLog(seed=1, instruction="x")
+    for _ in range(3):  # a confusion: the run began with the target in the catalog
+        shown.sight(True, lambda: False, onset_steps=5, cause=lambda: "unseen")
+        shown.refer("distractor", True, switch_steps=2)
+    assert shown.switch_cause == "target_shown" and shown.hidden_cause is None
+
+
 def test_standard_error_and_episode_log():
     assert bench_eval.sr_standard_error(BenchResult(50.0, 0, 0, 100)) == pytest.approx(5.0)
     assert bench_eval.sr_standard_error(BenchResult(100.0, 0, 0, 7)) == 0.0
@@ -75,6 +124,9 @@ def test_table_states_episodes_and_failures():
     table = bench_eval.results_table(rows, cfg)
     assert "| a | 50.0 ± 35.4 / 50.0 / 0.0 (n=2) |" in table
     assert "| a | DT | 1 | 0 | 0 | 1 | 0 | 0 | 15.0 |" in table  # 60 distractor steps of 400
+    rows[1]["switch_cause"] = "person"
+    table = bench_eval.results_table(rows, cfg)
+    assert "| a | DT | 0 | 0 | 0 | 1 | 0 |" in table  # the switch episode under "person"
 
 
 def test_one_short_run_of_every_kind_of_method(tmp_path):
@@ -103,6 +155,8 @@ def test_one_short_run_of_every_kind_of_method(tmp_path):
         assert r["end_reason"] in ("max_steps", "lost", "collision", "route_end")
         assert (r["failure"] is None) == (r["sr"] > 0)
         assert 0 <= r["stalled"] < r["steps"] and r["action_clipped"] >= 0 and r["steered"] == 0  # no steering on
+        assert r["hidden_cause"] in (None, *bench_eval.HIDDEN_CAUSES)
+        assert (r["switch_cause"] is None) == (r["max_distractor_run"] <= cfg.switch_steps)
     zero = [r for r in lines if r["method"] == "zero"]
     assert all(r["referred_none"] == r["steps"] for r in zero)  # refers to no one
     assert all(r["stalled"] == 0 for r in zero)  # it never drives forward

@@ -269,6 +269,10 @@ class RefertrackConfig(PreTrainedConfig):
     # and with this, a referral to the tracker id referred to last (observation.catalog.track_id) passes the gate
     # whatever its cosine: only a change of track is checked
     refer_gate_keep_track: bool = False
+    # steps (ours; evaluation and deployment only): while the tracker id referred to last has been out of the catalog
+    # for at most this many steps, a referral to another id becomes <NO_EXIST>: the person may be behind someone
+    # crossing and come back under its id (ByteTrack keeps lost tracks). Needs observation.catalog.track_id. 0 = off.
+    refer_switch_delay_steps: int = 0
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
     # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
     # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
@@ -624,6 +628,8 @@ class RefertrackConfig(PreTrainedConfig):
                 )
         if self.refer_gate_keep_track and self.refer_gate_min_cos == 0:
             raise ValueError("refer_gate_keep_track=True changes the appearance gate: it needs refer_gate_min_cos > 0")
+        if self.refer_switch_delay_steps < 0:
+            raise ValueError(f"refer_switch_delay_steps must be >= 0 (0 = off), got {self.refer_switch_delay_steps}")
         if self.refer_gate_template_steps < 1:
             raise ValueError(f"refer_gate_template_steps must be >= 1, got {self.refer_gate_template_steps}")
         if self.refer_from not in REFER_FROM:

@@ -248,6 +248,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.stall: StallRecovery | None = None  # the running episodes' stall recovery (stall_backout_steps > 0)
         self.floor: FloorScan | None = None  # the running episodes' floor-colour votes (steer_free_space "floor")
         self.gate: AppearanceGate | None = None  # the running episodes' appearance templates (refer_gate_min_cos)
+        self.lost_steps: torch.Tensor | None = None  # (B,) steps the last referred track id has been out of the catalog
 
     # ------------------------------------------------------------------ precision, saving, loading
     def _autocast(self, device: torch.device):
@@ -317,6 +318,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.stall = None  # a fresh stall recovery at the next select_action
         self.floor = None  # fresh floor-colour votes at the next select_action (steer_free_space 'floor')
         self.gate = None  # fresh appearance templates at the next step (refer_gate_min_cos)
+        self.lost_steps = None
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -942,6 +944,7 @@ class RefertrackPolicy(PreTrainedPolicy):
                 slot = self._true_slot(true_box, cat, valid)
             else:
                 slot, gate_cos = self._appearance_gate(logits.argmax(-1), roi, track_ids)
+                slot = self._switch_delay(slot, track_ids, valid)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
@@ -980,6 +983,29 @@ class RefertrackPolicy(PreTrainedPolicy):
                 self.last_track_id = torch.full_like(chosen, -1)
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
+
+    def _switch_delay(self, slot: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor) -> torch.Tensor:
+        """(B,) referred slots -> the same with a change of track set to <NO_EXIST> while the last referred id has
+        been out of the catalog for at most ``refer_switch_delay_steps`` steps (unchanged when that is 0)."""
+        n = self.config.refer_switch_delay_steps
+        if n == 0:
+            return slot
+        if track_ids is None:
+            raise ValueError(
+                f"refer_switch_delay_steps={n} needs the tracker ids {schema.CATALOG_TRACK_ID_KEY!r} in the batch "
+                "(evt_track and the detector processor give them); this batch has none"
+            )
+        if self.last_track_id is None:  # the episode's first step: nothing referred yet
+            return slot
+        b, k = valid.shape
+        last = self.last_track_id.to(slot.device)  # (B,) -1: nobody referred yet
+        present = ((track_ids == last[:, None]) & (valid > 0)).any(1)  # (B,) the last referred track is in view
+        if self.lost_steps is None or self.lost_steps.shape != last.shape:
+            self.lost_steps = torch.zeros_like(last)
+        self.lost_steps = torch.where(present | (last < 0), 0, self.lost_steps.to(slot.device) + 1)
+        chosen = track_ids.gather(1, slot.clamp(max=k - 1)[:, None])[:, 0]  # (B,) the referred row's tracker id
+        hold = (slot < k) & (last >= 0) & (chosen != last) & ~present & (self.lost_steps <= n)
+        return torch.where(hold, torch.full_like(slot, k), slot)
 
     def _appearance_gate(
         self, slot: torch.Tensor, roi: torch.Tensor | None, track_ids: torch.Tensor | None

@@ -162,3 +162,40 @@ def test_the_gate_is_an_evaluation_switch():
     cfg.refer_gate_min_cos = -0.2
     with pytest.raises(ValueError, match="refer_gate_min_cos must be in"):
         cfg.check_evaluation_fields()
+
+
+def test_switch_delay_declines_a_change_of_track_while_the_last_one_is_briefly_gone():
+    n = 2
+    torch.manual_seed(1)
+    policy = RefertrackPolicy(tiny_config(num_slots=NUM_SLOTS, history_len=4, refer_switch_delay_steps=n)).eval()
+    policy.reset()
+    ep, held, lost = episode(3, STEPS, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, torch.zeros(B, dtype=torch.long)
+    for t in range(STEPS):
+        obs = _obs(ep, t)
+        last = policy.last_track_id
+        if last is not None and t < 4:  # the referred track vanishes for steps 1-3: its row gets a new id
+            ids = obs[schema.CATALOG_TRACK_ID_KEY].clone()
+            obs[schema.CATALOG_TRACK_ID_KEY] = torch.where(ids == last[:, None], 99, ids)
+        if last is not None:
+            present = (obs[schema.CATALOG_TRACK_ID_KEY] == last[:, None]).any(1)
+            lost = torch.where(present | (last < 0), 0, lost + 1)
+        policy.select_action(obs)
+        out = policy.last_output
+        argmax = out["refer_logits"].argmax(-1)
+        if last is None:
+            assert torch.equal(out["slot"], argmax)
+            continue
+        chosen = obs[schema.CATALOG_TRACK_ID_KEY].gather(1, argmax.clamp(max=NUM_SLOTS - 1)[:, None])[:, 0]
+        hold = (argmax < NUM_SLOTS) & (last >= 0) & (chosen != last) & (lost > 0) & (lost <= n)
+        assert torch.equal(out["slot"], torch.where(hold, torch.full_like(argmax, NUM_SLOTS), argmax))
+        held += int(hold.sum())
+    assert held > 0  # a change of track was held
+
+
+def test_switch_delay_needs_tracker_ids_and_a_sane_value():
+    with pytest.raises(ValueError, match="refer_switch_delay_steps must be >= 0"):
+        tiny_config(refer_switch_delay_steps=-1)
+    policy = RefertrackPolicy(tiny_config(num_slots=NUM_SLOTS, history_len=4, refer_switch_delay_steps=3)).eval()
+    policy.reset()
+    with pytest.raises(ValueError, match="refer_switch_delay_steps=3 needs the tracker ids"):
+        policy.select_action(_obs(episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, track_ids=False))

@@ -1,6 +1,7 @@
-"""refer_gate_min_cos: the appearance gate keeps the mean RoI direction of an episode's first referrals and declines a
-later referral that does not look like it; <NO_EXIST>, the first referrals and (refer_gate_keep_track) the continuing
-track pass; templates are per env; bad values named."""
+"""The referral checks of evaluation and deployment. refer_gate_min_cos: the appearance gate keeps the mean RoI
+direction of an episode's first referrals and declines a later referral that does not look like it; <NO_EXIST>, the
+first referrals and (refer_gate_keep_track) the continuing track pass; templates are per env. refer_switch_delay_steps:
+no change of track while the last referred one is briefly gone. Bad values named."""
 
 import math
 

@@ -52,17 +52,22 @@ from lerobot_refertrack.sim.metrics import BenchResult, aggregate
 from lerobot_refertrack.stall import StallRecoveryConfig
 
 GTBOX_SUFFIX = "@gtbox"  # path@gtbox: the checkpoint with tvbi_boxes="ground_truth"
+
+
+def _bool(value: str) -> bool:
+    return {"true": True, "false": False}[value.lower()]  # KeyError: named by split_switches
+
+
 # path@name=value: evaluation-only fields of RefertrackConfig a loaded checkpoint may have changed, and their parsers
-BOOL = {"true": True, "false": False}
 EVAL_SWITCHES = {
     "command_horizon": int,
-    "fallback_stop": lambda v: BOOL[v.lower()],
+    "fallback_stop": _bool,
     "fallback_turn_rate": float,
     "refer_centre_gain": float,  # > 0: IBVS's yaw law on the referred box, added to the command
     "refer_track_bonus": float,
     "refer_gate_min_cos": float,  # > 0: the appearance gate (policy/appearance_gate.py), with its template steps
     "refer_gate_template_steps": int,
-    "refer_gate_keep_track": lambda v: BOOL[v.lower()],
+    "refer_gate_keep_track": _bool,
     "refer_switch_delay_steps": int,  # > 0: no change of track for this many steps after the last one vanished
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields

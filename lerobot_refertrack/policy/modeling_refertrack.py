@@ -177,6 +177,15 @@ class FrameIndicator(nn.Module):
         return self.base + self.angle_mlp(a) + self.time_mlp(time_index.unsqueeze(-1))
 
 
+def _need_track_ids(track_ids: torch.Tensor | None, why: str) -> None:
+    """A named error when a switch that reads the tracker ids gets a batch without them."""
+    if track_ids is None:
+        raise ValueError(
+            f"{why} needs the tracker ids {schema.CATALOG_TRACK_ID_KEY!r} in the batch (evt_track and the detector "
+            "processor give them); this batch has none"
+        )
+
+
 class RefertrackPolicy(PreTrainedPolicy):
     config_class = RefertrackConfig
     name = "refertrack"
@@ -976,13 +985,19 @@ class RefertrackPolicy(PreTrainedPolicy):
         if free is not None:
             self.last_output["free_space_m"] = free * cfg.free_space_range_m  # (B, F) metres
         if track_ids is not None:  # the tracker id of the chosen person, -1 for <NO_EXIST>
-            tid = torch.cat([track_ids, track_ids.new_full((b, 1), -1)], dim=1)  # (B, K+1)
-            chosen = tid[torch.arange(b, device=dev), slot]  # (B,)
+            chosen = self._track_id_of(slot, track_ids)  # (B,)
             self.last_output["track_id"] = chosen
             if self.last_track_id is None or self.last_track_id.shape != chosen.shape:
                 self.last_track_id = torch.full_like(chosen, -1)
             self.last_track_id = torch.where(chosen >= 0, chosen, self.last_track_id)  # kept through <NO_EXIST>
         return waypoints, stop
+
+    @staticmethod
+    def _track_id_of(slot: torch.Tensor, track_ids: torch.Tensor) -> torch.Tensor:
+        """(B,) the tracker id of each referred row, -1 for <NO_EXIST> (slot K); track_ids (B, K)."""
+        b = slot.shape[0]
+        tid = torch.cat([track_ids, track_ids.new_full((b, 1), -1)], dim=1)  # (B, K+1)
+        return tid[torch.arange(b, device=slot.device), slot]
 
     def _switch_delay(self, slot: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor) -> torch.Tensor:
         """(B,) referred slots -> the same with a change of track set to <NO_EXIST> while the last referred id has
@@ -990,20 +1005,16 @@ class RefertrackPolicy(PreTrainedPolicy):
         n = self.config.refer_switch_delay_steps
         if n == 0:
             return slot
-        if track_ids is None:
-            raise ValueError(
-                f"refer_switch_delay_steps={n} needs the tracker ids {schema.CATALOG_TRACK_ID_KEY!r} in the batch "
-                "(evt_track and the detector processor give them); this batch has none"
-            )
+        _need_track_ids(track_ids, f"refer_switch_delay_steps={n}")
         if self.last_track_id is None:  # the episode's first step: nothing referred yet
             return slot
-        b, k = valid.shape
+        k = valid.shape[1]
         last = self.last_track_id.to(slot.device)  # (B,) -1: nobody referred yet
         present = ((track_ids == last[:, None]) & (valid > 0)).any(1)  # (B,) the last referred track is in view
         if self.lost_steps is None or self.lost_steps.shape != last.shape:
             self.lost_steps = torch.zeros_like(last)
         self.lost_steps = torch.where(present | (last < 0), 0, self.lost_steps.to(slot.device) + 1)
-        chosen = track_ids.gather(1, slot.clamp(max=k - 1)[:, None])[:, 0]  # (B,) the referred row's tracker id
+        chosen = self._track_id_of(slot, track_ids)  # (B,) -1 for <NO_EXIST>
         hold = (slot < k) & (last >= 0) & (chosen != last) & ~present & (self.lost_steps <= n)
         return torch.where(hold, torch.full_like(slot, k), slot)
 
@@ -1015,20 +1026,15 @@ class RefertrackPolicy(PreTrainedPolicy):
         cfg = self.config
         if cfg.refer_gate_min_cos == 0:
             return slot, None
-        b, k = slot.shape[0], roi.shape[1]
-        args = (cfg.refer_gate_min_cos, cfg.refer_gate_template_steps, b)
+        args = (cfg.refer_gate_min_cos, cfg.refer_gate_template_steps, slot.shape[0])
         if self.gate is None or (self.gate.min_cos, self.gate.template_steps, self.gate.batch_size) != args:
             self.gate = AppearanceGate(*args)
         keep = None  # (B,) the referral continues the last referred track (refer_gate_keep_track)
-        if cfg.refer_gate_keep_track and track_ids is None:
-            raise ValueError(
-                f"refer_gate_keep_track=True needs the tracker ids {schema.CATALOG_TRACK_ID_KEY!r} in the batch "
-                "(evt_track and the detector processor give them); this batch has none"
-            )
+        if cfg.refer_gate_keep_track:
+            _need_track_ids(track_ids, "refer_gate_keep_track=True")
         if cfg.refer_gate_keep_track and self.last_track_id is not None:
-            chosen = track_ids.gather(1, slot.clamp(max=k - 1)[:, None])[:, 0]  # (B,) the referred row's tracker id
             last = self.last_track_id.to(slot.device)
-            keep = (slot < k) & (chosen == last) & (last >= 0)
+            keep = (self._track_id_of(slot, track_ids) == last) & (last >= 0)  # (B,)
         return self.gate(slot, roi, keep)
 
     def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -215,12 +215,13 @@ def hidden_cause(state, hfov_deg: float) -> str:
     ``out_of_view`` (its bearing lies outside the camera's ``hfov_deg``), ``walls`` (walls or furniture on the line
     to it), ``person`` (a nearer person's body covers its bearing), else ``unseen`` (in view with a clear line: the
     detector missed it or too few of its pixels showed)."""
+    from lerobot_refertrack.sim.scene import wrap_angle
+
     robot = np.asarray(state.robot.position, dtype=float)
 
     def bearing_and_distance(p: np.ndarray) -> tuple[float, float]:
         d = np.asarray(p, dtype=float) - robot
-        angle = math.atan2(d[1], d[0]) - state.robot.yaw
-        return math.atan2(math.sin(angle), math.cos(angle)), float(np.hypot(*d))  # rad in (-pi, pi], metres
+        return wrap_angle(math.atan2(d[1], d[0]) - state.robot.yaw), float(np.hypot(*d))  # rad in [-pi, pi), metres
 
     target = state.target
     b_t, d_t = bearing_and_distance(target.position)
@@ -233,7 +234,7 @@ def hidden_cause(state, hfov_deg: float) -> str:
         if h.is_target:
             continue
         b_h, d_h = bearing_and_distance(h.position)
-        gap = abs(math.atan2(math.sin(b_h - b_t), math.cos(b_h - b_t)))
+        gap = abs(wrap_angle(b_h - b_t))
         if d_h < d_t and gap < half_t + math.atan2(h.radius, max(d_h, 1e-6)):
             return "person"
     return "unseen"

@@ -17,6 +17,13 @@ its arc over ``horizon_s``: ``b = wz * horizon_s / 2``. Then, per env:
 Batched over B envs and stateless::
 
     cmd, steered = steer(cmd, free_m, bearings, SteerConfig())   # (B, 3), (B, F) m, (F,) rad -> (B, 3), (B,) bool
+
+The side with more free floor can flip as the robot turns, and a turn in place that flips every step goes nowhere.
+``HeldSteering`` keeps one side per env (``hold_turn``, a hysteresis as VFH+'s): a turn in place, once begun, keeps
+its side until a forward command is sent::
+
+    held = HeldSteering(SteerConfig(hold_turn=True), batch_size=B)
+    cmd, steered = held(cmd, free_m, bearings)
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ class SteerConfig:
     command_min: float = 0.05  # m/s: a forward command at or below this is not steered
     blocked_turn_rate: float = 1.0  # rad/s: the turn in place when no column is passable
     range_m: float = 4.0  # m: the scan's ceiling (a column at it shows no obstacle)
+    hold_turn: bool = False  # HeldSteering: a turn in place keeps its side until a forward command is sent
 
     def __post_init__(self) -> None:
         for name in ("horizon_s", "clearance_m", "min_check_m", "command_min", "blocked_turn_rate", "range_m"):
@@ -59,6 +67,16 @@ def steer(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(B, 3) commands [vx, vy, wz], (B, F) free metres per column, (F,) column bearings (rad, left positive) ->
     the (B, 3) commands to send and (B,) bool: which were changed."""
+    out, checked, _ = _steer(command, free_m, bearings, config, None)
+    return out, checked
+
+
+def _steer(
+    command: np.ndarray, free_m: np.ndarray, bearings: np.ndarray, config: SteerConfig, side: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``steer``, with ``side`` (B,) the turn-in-place side to keep where it is not 0 (+1 left, -1 right; None: the
+    side with more free floor everywhere). Also returns (B,) the side each env turned in place to, 0 where it did
+    not."""
     command = np.asarray(command, dtype=np.float64)
     free_m = np.asarray(free_m, dtype=np.float64)
     bearings = np.asarray(bearings, dtype=np.float64)
@@ -86,6 +104,28 @@ def steer(
     out[turn, 2] = 2.0 * bearings[best[turn]] / c.horizon_s
     stuck = checked & ~found
     left = (free_m * (bearings[None] > 0)).sum(1) - (free_m * (bearings[None] < 0)).sum(1)  # (B,) more free: > 0
+    freer = np.where(left >= 0, 1.0, -1.0)  # (B,)
+    turned = np.where(stuck, freer if side is None else np.where(side != 0, np.sign(side), freer), 0.0)  # (B,)
     out[stuck, 0] = 0.0
-    out[stuck, 2] = c.blocked_turn_rate * np.where(left[stuck] >= 0, 1.0, -1.0)
-    return out, checked
+    out[stuck, 2] = c.blocked_turn_rate * turned[stuck]
+    return out, checked, turned
+
+
+class HeldSteering:
+    """``steer`` for B envs with a memory: with ``config.hold_turn``, each env's turn in place keeps the side it began
+    on until a forward command (``vx > command_min``) is sent; without it, ``steer`` as it is. ``reset()`` forgets."""
+
+    def __init__(self, config: SteerConfig, batch_size: int) -> None:
+        self.config, self.batch_size = config, batch_size
+        self.side = np.zeros(batch_size)  # (B,) +1 left, -1 right, 0 no turn in place held
+
+    def reset(self) -> None:
+        self.side[:] = 0.0
+
+    def __call__(self, command: np.ndarray, free_m: np.ndarray, bearings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self.config.hold_turn:
+            return steer(command, free_m, bearings, self.config)
+        out, checked, turned = _steer(command, free_m, bearings, self.config, self.side)
+        driving = out[:, 0] > self.config.command_min  # (B,) a forward command goes out: the turn is over
+        self.side = np.where(turned != 0, turned, np.where(driving, 0.0, self.side))
+        return out, checked

@@ -2,7 +2,8 @@
 central-box servo, IBVS (``ibvs.py``) and the oracle expert (the ceiling); ``servo_stall`` and ``ibvs_stall`` are the
 two followers with the stall recovery of ``stall.py``, ``ibvs_steer`` IBVS with the free-space steering of ``avoid.py``
 on the simulator's true scan (the control for a checkpoint's ``@steer_free_space=ground_truth``), ``ibvs_floor`` the
-same on the camera's floor scan (``perception/floor.py``; the control for ``@steer_free_space=floor``).
+same on the camera's floor scan (``perception/floor.py``; the control for ``@steer_free_space=floor``), and
+``ibvs_floor_hold`` with the held turn in place (``SteerConfig.hold_turn``; the control for ``@steer_hold_turn=true``).
 
 Each is a per-episode controller on one ``evt_track`` env, through the env's public seams only: its observation (the
 catalog) and ``env.unwrapped.sim_state()`` (the oracle every step; IBVS only for the target's first-frame box)::
@@ -18,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from lerobot_refertrack.avoid import SteerConfig, steer
+from lerobot_refertrack.avoid import HeldSteering, SteerConfig
 from lerobot_refertrack.baselines.ibvs import IBVSConfig, IBVSFollower, ibvs_command, iou
 from lerobot_refertrack.perception.floor import FloorScan, FloorScanConfig
 from lerobot_refertrack.stall import StallRecovery, StallRecoveryConfig
@@ -163,10 +164,12 @@ class WithSteering:
     def __init__(self, inner: object, config: SteerConfig | None = None, floor: FloorScanConfig | None = None) -> None:
         self.inner = inner
         self.config = config or SteerConfig()
+        self.steering = HeldSteering(self.config, batch_size=1)
         self.floor = None if floor is None else FloorScan(floor)
 
     def reset(self, obs: dict, env) -> None:
         self.inner.reset(obs, env)
+        self.steering.reset()
         if self.floor is not None:
             self.floor.reset()
 
@@ -180,7 +183,7 @@ class WithSteering:
         else:
             frame = np.asarray(obs["pixels"]["front"], dtype=np.float32).transpose(2, 0, 1)[None] / 255.0
             scan = self.floor(frame, obs["catalog.boxes"][None], obs["catalog.valid"][None])  # (1, F) metres
-        sent, _ = steer(np.asarray(cmd).reshape(1, 3), scan, u.free_space_config.bearings(), self.config)
+        sent, _ = self.steering(np.asarray(cmd).reshape(1, 3), scan, u.free_space_config.bearings())
         return sent[0].astype(np.float32), slot
 
 
@@ -193,6 +196,7 @@ BASELINES: dict[str, Callable[[], object]] = {
     "ibvs_stall": lambda: WithStallRecovery(IBVS()),
     "ibvs_steer": lambda: WithSteering(IBVS()),
     "ibvs_floor": lambda: WithSteering(IBVS(), floor=FloorScanConfig()),
+    "ibvs_floor_hold": lambda: WithSteering(IBVS(), SteerConfig(hold_turn=True), floor=FloorScanConfig()),
 }
 
 

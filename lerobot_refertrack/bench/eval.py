@@ -63,7 +63,9 @@ EVAL_SWITCHES = {
     "command_horizon": int,
     "fallback_stop": _bool,
     "fallback_turn_rate": float,
+    "fallback_max_speed": float,  # > 0: |vx|, |vy| clipped to this while nobody is referred (without the stop)
     "refer_centre_gain": float,  # > 0: IBVS's yaw law on the referred box, added to the command
+    "refer_centre_mode": str,  # "replace": that law alone while a row is referred
     "refer_track_bonus": float,
     "refer_gate_min_cos": float,  # > 0: the appearance gate (policy/appearance_gate.py), with its template steps
     "refer_gate_template_steps": int,
@@ -76,6 +78,7 @@ EVAL_SWITCHES = {
     "steer_free_space": str,  # "predicted" / "ground_truth": free-space steering (avoid.py), with two of its fields
     "steer_horizon_s": float,
     "steer_clearance_m": float,
+    "steer_hold_turn": _bool,  # true: a turn in place keeps its side until a forward command (avoid.HeldSteering)
 }
 STALL = StallRecoveryConfig()  # its definition of a stalled step (a forward command the base did not follow)
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json

@@ -18,6 +18,7 @@ choices for each of them, so what the tests and the demo train is unchanged.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
@@ -51,6 +52,7 @@ RESIZE_MODES = ("bicubic", "bilinear")
 HISTORY_BOX_PADDINGS = ("earliest", "zero")
 TVBI_BOXES = ("referred", "ground_truth")
 REFER_FROM = ("model", "ground_truth")  # RefertrackConfig.refer_from
+REFER_CENTRE_MODES = ("add", "replace")  # RefertrackConfig.refer_centre_mode
 STEER_FREE_SPACE = ("off", "predicted", "floor", "ground_truth")  # RefertrackConfig.steer_free_space
 DINO_FAMILIES = ("dinov2", "dinov3")
 REFERENCE_WAYPOINT_STEPS = (0, 1, 2, 3, 5, 6, 7, 8)  # the reference keeps 8 of the 9 poses 0..8: origin, step 4 skipped
@@ -249,14 +251,21 @@ class RefertrackConfig(PreTrainedConfig):
     # waypoint step). 1 = the paper's step-1 waypoint / dt. Evaluation only: training and the checkpoint's weights
     # do not depend on it.
     command_horizon: int = 1
-    # rad/s (ours; evaluation and deployment only): with fallback_stop, a <NO_EXIST> answer turns the robot in place
-    # at this rate towards the side of the frame where it last referred to someone, instead of standing still (a
-    # classical tracker's search); never referred yet: it stands still. 0 = the paper's stop.
+    # rad/s (ours; evaluation and deployment only): a <NO_EXIST> answer turns the robot at this rate towards the side
+    # of the frame where it last referred to someone (a classical tracker's search): in place with fallback_stop,
+    # else on the plan's forward speed; never referred yet: unchanged (with the stop: standing still). 0 = off.
     fallback_turn_rate: float = 0.0
+    # m/s (ours; evaluation and deployment only): without fallback_stop, a <NO_EXIST> answer's forward and lateral
+    # speeds are clipped to +- this, so that a plan that copies the base's own rising speed (the state input) cannot
+    # run away while nobody is referred; with the target referred the command is untouched. 0 = off.
+    fallback_max_speed: float = 0.0
     # 1/s (ours; evaluation and deployment only): IBVS's yaw law added to the command's yaw rate while a row is
     # referred, wz -= gain * the referred box centre's bearing (rad, from free_space_hfov_deg, the camera's field of
     # view): the referred person is kept nearer the image centre. 0 = off (the waypoints' yaw rate alone).
     refer_centre_gain: float = 0.0
+    # how that yaw law meets the plan's: "add" (the plan's yaw rate plus it) or "replace" (it alone while a row is
+    # referred, as IBVS; the plan's forward speed kept)
+    refer_centre_mode: str = "add"
     # logit units (ours; evaluation and deployment only): added to the refer logit of the catalog row whose tracker
     # id (observation.catalog.track_id, ByteTrack's) is the one this policy last referred to, kept through
     # <NO_EXIST>: the referral sticks to a track unless the frame outweighs the bonus. 0 = the paper's argmax.
@@ -298,6 +307,7 @@ class RefertrackConfig(PreTrainedConfig):
     steer_clearance_m: float = 0.35  # the sim robot's 0.25 m radius plus 0.1 m
     steer_min_check_m: float = 0.5
     steer_blocked_turn_rate: float = 1.0
+    steer_hold_turn: bool = False  # a turn in place, once begun, keeps its side until a forward command is sent
     # the "floor" scan's camera (the sim's: level, 1.2 m up, 90 deg square) and its floor-colour tolerance
     floor_camera_height_m: float = 1.2
     floor_camera_pitch_deg: float = 0.0  # downwards positive
@@ -616,8 +626,14 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
         if not self.refer_centre_gain >= 0:  # NaN too
             raise ValueError(f"refer_centre_gain must be >= 0 (1/s, 0 = off), got {self.refer_centre_gain}")
+        if self.refer_centre_mode not in REFER_CENTRE_MODES:
+            raise ValueError(
+                f"refer_centre_mode must be one of {list(REFER_CENTRE_MODES)}, got {self.refer_centre_mode!r}"
+            )
         if self.fallback_turn_rate < 0:
             raise ValueError(f"fallback_turn_rate must be >= 0 rad/s (0 = stand still), got {self.fallback_turn_rate}")
+        if not (self.fallback_max_speed >= 0 and math.isfinite(self.fallback_max_speed)):  # NaN too
+            raise ValueError(f"fallback_max_speed must be finite m/s >= 0 (0 = off), got {self.fallback_max_speed}")
         if self.refer_gate_min_cos != 0:
             if not 0 < self.refer_gate_min_cos < 1:  # NaN too
                 raise ValueError(f"refer_gate_min_cos must be in (0, 1) (0 = off), got {self.refer_gate_min_cos}")
@@ -667,6 +683,7 @@ class RefertrackConfig(PreTrainedConfig):
                 min_check_m=self.steer_min_check_m,
                 blocked_turn_rate=self.steer_blocked_turn_rate,
                 range_m=self.free_space_range_m,
+                hold_turn=self.steer_hold_turn,
             )
         except ValueError as err:
             raise ValueError(f"the steer_* fields (steer_<name> below): {err}") from err

@@ -26,7 +26,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from lerobot_refertrack import schema
-from lerobot_refertrack.avoid import steer
+from lerobot_refertrack.avoid import HeldSteering
 from lerobot_refertrack.perception.floor import FloorScan, column_bearings
 from lerobot_refertrack.policy import bundle
 from lerobot_refertrack.policy.appearance_gate import AppearanceGate
@@ -255,6 +255,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_track_id: torch.Tensor | None = None  # (B,) tracker id of the last referred person, -1: none yet
         self.last_output: dict[str, torch.Tensor] = {}
         self.stall: StallRecovery | None = None  # the running episodes' stall recovery (stall_backout_steps > 0)
+        self.steering: HeldSteering | None = None  # the running episodes' held turns (steer_hold_turn)
         self.floor: FloorScan | None = None  # the running episodes' floor-colour votes (steer_free_space "floor")
         self.gate: AppearanceGate | None = None  # the running episodes' appearance templates (refer_gate_min_cos)
         self.lost_steps: torch.Tensor | None = None  # (B,) steps the last referred track id has been out of the catalog
@@ -325,6 +326,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.last_seen_cx = None
         self.last_track_id = None
         self.stall = None  # a fresh stall recovery at the next select_action
+        self.steering = None  # fresh held turns at the next select_action (steer_hold_turn)
         self.floor = None  # fresh floor-colour votes at the next select_action (steer_free_space 'floor')
         self.gate = None  # fresh appearance templates at the next step (refer_gate_min_cos)
         self.lost_steps = None
@@ -829,15 +831,23 @@ class RefertrackPolicy(PreTrainedPolicy):
             box, slot = self.last_output["box"], self.last_output["slot"]  # (B, 4) normalized xyxy, (B,)
             referred = slot < self.last_output["refer_logits"].shape[-1] - 1  # (B,) not <NO_EXIST>
             bearing = ((box[:, 0] + box[:, 2]) / 2 - 0.5) * math.radians(cfg.free_space_hfov_deg)  # (B,) rad, + right
-            cmd[:, 2] = cmd[:, 2] - cfg.refer_centre_gain * bearing * referred.to(cmd.dtype)
-        if cfg.fallback_turn_rate > 0:  # search: turn in place towards the side the target was last seen on
+            servo = -cfg.refer_centre_gain * bearing  # (B,) rad/s
+            base = cmd[:, 2] if cfg.refer_centre_mode == "add" else torch.zeros_like(cmd[:, 2])  # "replace": servo
+            cmd[:, 2] = torch.where(referred, base + servo, cmd[:, 2])
+        nobody = (self.last_output["slot"] == cfg.num_slots) & cfg.use_refer_cot  # (B,) <NO_EXIST>
+        if cfg.fallback_turn_rate > 0:  # search: turn towards the side the target was last seen on
             side = torch.sign(0.5 - self.last_seen_cx).nan_to_num(0.0)  # (B,) +1 left (wz > 0), 0 never seen
-            cmd[:, 2] = torch.where(stop, cfg.fallback_turn_rate * side, cmd[:, 2])
+            cmd[:, 2] = torch.where(nobody & (side != 0), cfg.fallback_turn_rate * side, cmd[:, 2])
+        if cfg.fallback_max_speed > 0:  # nobody referred: no runaway on the base's own speed
+            capped = cmd[:, :2].clamp(-cfg.fallback_max_speed, cfg.fallback_max_speed)  # (B, 2) vx, vy
+            cmd[:, :2] = torch.where(nobody[:, None], capped, cmd[:, :2])
         steering = cfg.steering()
         if steering is not None:  # a drive into what the free-space scan shows turns onto free floor (avoid.py)
             scan = self._scan(batch, cmd.shape[0])  # (B, F) metres
             bearings = column_bearings(cfg.free_space_columns, cfg.free_space_hfov_deg)  # (F,) the scan's columns
-            sent, steered = steer(cmd.detach().cpu().numpy(), scan.cpu().numpy(), bearings, steering)  # (B, 3), (B,)
+            if self.steering is None or self.steering.batch_size != cmd.shape[0] or self.steering.config != steering:
+                self.steering = HeldSteering(steering, cmd.shape[0])
+            sent, steered = self.steering(cmd.detach().cpu().numpy(), scan.cpu().numpy(), bearings)  # (B, 3), (B,)
             cmd = torch.as_tensor(sent, dtype=cmd.dtype, device=cmd.device)
             self.last_output["steered"] = torch.as_tensor(steered)
         rec = cfg.stall_recovery()

@@ -1,5 +1,7 @@
 """fallback_turn_rate: after a <NO_EXIST> answer the robot turns in place towards the side of the frame where it last
-referred to someone, instead of standing still; never referred yet, or the rate 0 (the paper's stop): it stands."""
+referred to someone, instead of standing still; never referred yet, or the rate 0 (the paper's stop): it stands.
+Without the stop it turns so on the plan's forward speed; fallback_max_speed clips that speed while nobody is
+referred."""
 
 import pytest
 import torch
@@ -56,3 +58,49 @@ def test_a_referral_records_its_box_centre_and_rate_zero_stands_still():
 def test_a_negative_rate_is_refused():
     with pytest.raises(ValueError, match="fallback_turn_rate must be >= 0"):
         tiny_config(fallback_turn_rate=-0.5)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="fallback_max_speed must be finite m/s >= 0"):
+            tiny_config(fallback_max_speed=bad)
+
+
+def _going(cap: float, rate: float = 0.0) -> RefertrackPolicy:
+    torch.manual_seed(0)
+    config = tiny_config(
+        num_slots=K,
+        history_len=H,
+        num_waypoints=M,
+        fallback_stop=False,
+        fallback_max_speed=cap,
+        fallback_turn_rate=rate,
+    )
+    return RefertrackPolicy(config).eval()
+
+
+def test_without_the_stop_the_turn_rides_on_the_plan():
+    ep = episode(0, 3, B, K, n_valid=3)
+    turning, plain = _going(0.0, rate=RATE), _going(0.0)
+    plain.load_state_dict(turning.state_dict())
+    for policy in (turning, plain):
+        policy.reset()
+        policy.last_seen_cx = torch.tensor([0.2, float("nan")])  # row 0 last saw someone on the left; row 1 never
+    with torch.no_grad():
+        got, want = turning.select_action(_obs(ep, 1, empty=True)), plain.select_action(_obs(ep, 1, empty=True))
+    torch.testing.assert_close(got[:, :2], want[:, :2])  # the plan's speeds
+    torch.testing.assert_close(got[0, 2], torch.tensor(RATE))  # turning left
+    torch.testing.assert_close(got[1, 2], want[1, 2])  # never referred: the plan's yaw rate
+
+
+def test_max_speed_clips_the_command_only_while_nobody_is_referred():
+    ep = episode(2, 2, B, K, n_valid=3)
+    capped, free = _going(0.05), _going(0.0)
+    free.load_state_dict(capped.state_dict())
+    for empty in (True, False):
+        capped.reset(), free.reset()
+        with torch.no_grad():
+            got, want = capped.select_action(_obs(ep, 0, empty)), free.select_action(_obs(ep, 0, empty))
+        nobody = capped.last_output["slot"] == K  # (B,)
+        torch.testing.assert_close(got[:, 2], want[:, 2])  # the yaw rate is never touched
+        torch.testing.assert_close(got[~nobody], want[~nobody])  # a referral: the plan's command as it is
+        torch.testing.assert_close(got[nobody, :2], want[nobody, :2].clamp(-0.05, 0.05))
+        if empty:
+            assert nobody.all() and (want[:, :2].abs() > 0.05).any()  # the clip changed something

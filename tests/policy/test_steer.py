@@ -13,7 +13,7 @@ from refertrack_testlib import ConstantFollower, episode, stream_obs, tiny_confi
 
 import lerobot_refertrack.sim  # noqa: F401  (registers the gym ids)
 from lerobot_refertrack import schema
-from lerobot_refertrack.avoid import SteerConfig, passable, steer
+from lerobot_refertrack.avoid import HeldSteering, SteerConfig, passable, steer
 from lerobot_refertrack.baselines import BASELINES, WithSteering
 from lerobot_refertrack.bench.eval import parse_method_spec
 from lerobot_refertrack.policy import RefertrackPolicy
@@ -83,6 +83,36 @@ def test_envs_are_steered_independently():
     out, steered = steer(cmd, scans, BEARINGS, CFG)
     assert steered.tolist() == [True, False]
     np.testing.assert_array_equal(out[1], cmd[1])
+
+
+def test_a_held_turn_in_place_keeps_its_side_until_a_forward_command_is_sent():
+    left_freer = np.full((1, F), 0.4)
+    left_freer[0, :4] = 1.0  # nothing passable, a little more floor on the left
+    right_freer = left_freer[:, ::-1].copy()  # as the robot turns, the freer side flips
+    ahead, rate = np.array([[0.8, 0.0, 0.0]]), CFG.blocked_turn_rate
+    plain = HeldSteering(CFG, batch_size=1)  # hold_turn off: the stateless steer, which flips with the scan
+    assert plain(ahead, left_freer, BEARINGS)[0][0, 2] == rate
+    assert plain(ahead, right_freer, BEARINGS)[0][0, 2] == -rate
+    held = HeldSteering(SteerConfig(hold_turn=True), batch_size=1)
+    assert held(ahead, left_freer, BEARINGS)[0][0, 2] == rate
+    out, steered = held(ahead, right_freer, BEARINGS)
+    assert steered.all() and out[0].tolist() == [0.0, 0.0, rate]  # the side it began on
+    back = np.array([[-0.3, 0.0, 0.2]])
+    np.testing.assert_array_equal(held(back, right_freer, BEARINGS)[0], back)  # backing up is sent as it is ...
+    assert held(ahead, right_freer, BEARINGS)[0][0, 2] == rate  # ... and does not end the turn
+    out, steered = held(ahead, _scan({}), BEARINGS)  # a free way: the forward command goes out, the turn is over
+    assert not steered.any() and out[0, 0] == 0.8
+    assert held(ahead, right_freer, BEARINGS)[0][0, 2] == -rate  # a new turn takes the freer side again
+    held.reset()
+    assert held.side.tolist() == [0.0]
+
+
+def test_held_turns_are_per_env():
+    scans = np.concatenate([np.full((1, F), 0.4), _scan({})])  # env 0 blocked, env 1 free
+    scans[0, :4] = 1.0
+    held = HeldSteering(SteerConfig(hold_turn=True), batch_size=2)
+    held(np.array([[0.8, 0.0, 0.0], [0.8, 0.0, 0.0]]), scans, BEARINGS)
+    assert held.side.tolist() == [1.0, 0.0]
 
 
 @pytest.mark.parametrize(
@@ -163,6 +193,12 @@ def test_eval_and_lerobot_eval_spell_it():
     name, _, _, switches = parse_method_spec(spec)
     assert switches == {"steer_free_space": "ground_truth", "steer_clearance_m": 0.3}
     assert name == "refertrack_tiny_v5_steer_free_spaceground_truth_steer_clearance_m0.3"
+    spec = f"{CHECKPOINT}@steer_hold_turn=true@fallback_max_speed=1.5@refer_centre_mode=replace"
+    assert parse_method_spec(spec)[3] == {
+        "steer_hold_turn": True,
+        "fallback_max_speed": 1.5,
+        "refer_centre_mode": "replace",
+    }
     env_cfg = EvtTrackEnvConfig(task="STT", expose_free_space=True)  # lerobot-eval --env.expose_free_space=true
     assert env_cfg.features_map["free_space"] == schema.FREE_SPACE_KEY
     assert env_cfg.features["free_space"].shape == (F,) and env_cfg.gym_kwargs["expose_free_space"]
@@ -205,3 +241,21 @@ def test_a_baseline_with_steering_steers_on_the_true_scan():
     finally:
         env.close()
     assert "ibvs_steer" in BASELINES
+    assert BASELINES["ibvs_floor_hold"]().steering.config.hold_turn
+    assert not BASELINES["ibvs_floor"]().steering.config.hold_turn
+
+
+def test_the_policy_holds_its_turn_with_steer_hold_turn():
+    policy, _ = _pair(steer_free_space="ground_truth", steer_hold_turn=True)
+    ep = episode(0, 3, 2, 4, n_valid=3)
+    left_freer = torch.full((2, F), 0.4)
+    left_freer[:, :4] = 1.0
+    with torch.no_grad():
+        policy.select_action(stream_obs(ep, 0, {schema.FREE_SPACE_KEY: left_freer}))
+        assert policy.steering.config.hold_turn
+        side = policy.steering.side.copy()  # +1 where a forward command was blocked, else 0
+        out = policy.select_action(stream_obs(ep, 1, {schema.FREE_SPACE_KEY: left_freer.flip(-1)}))
+    stuck = policy.last_output["steered"].numpy() & (side != 0) & (out[:, 0].numpy() == 0)
+    assert stuck.any() and np.allclose(out[stuck, 2].numpy(), CFG.blocked_turn_rate * side[stuck])  # not flipped
+    policy.reset()
+    assert policy.steering is None

@@ -402,6 +402,10 @@ class RefertrackConfig(PreTrainedConfig):
     # "sum_axes": squared errors summed over (x, y, theta), averaged over valid waypoints: the paper's and the
     # reference code's L_nav. "mean": also averaged over the 3 axes (a third of it; this repo's loss before issue 11).
     waypoint_loss_reduction: str = "sum_axes"
+    # (ours, training) weights of the squared waypoint errors per axis (x, y, theta): the tiny policy turns with a
+    # quarter of the expert's yaw gain on the target's bearing (README "AA"); a theta weight > 1 asks the loss for the
+    # heading. (1, 1, 1) = the paper's L_nav.
+    waypoint_axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     # keyframe focus against copying (ours; Wen et al. 2021, "Keyframe-Focused Visual Imitation Learning"): a nav
     # sample's waypoint error is weighted by 1 + keyframe_weight * e, e = the RMS pose distance (m, rad) between its
     # label waypoints and those of holding the measured velocity (observation.state), weights renormalised to mean 1
@@ -536,6 +540,10 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(
                 f"cnn_channels and cnn_strides must have the same length, got {self.cnn_channels} / {self.cnn_strides}"
             )
+        weights = tuple(float(v) for v in self.waypoint_axis_weights)
+        if len(weights) != 3 or not all(math.isfinite(v) and v > 0 for v in weights):
+            raise ValueError(f"waypoint_axis_weights must be 3 finite numbers > 0 (x, y, theta), got {weights}")
+        self.waypoint_axis_weights = weights
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
         if not self.refer_absent_weight >= 0:  # NaN too

@@ -70,3 +70,21 @@ def test_the_loss_reads_the_measured_velocity_only_when_switched_on():
 def test_a_negative_weight_is_refused():
     with pytest.raises(ValueError, match="keyframe_weight must be >= 0"):
         tiny_config(keyframe_weight=-1.0)
+
+
+def test_waypoint_axis_weights_scale_each_axis_of_the_loss():
+    batch = _batch()
+    losses = {}
+    for weights in ((1.0, 1.0, 1.0), (2.0, 2.0, 2.0), (1.0, 1.0, 4.0), (1.0, 1.0, 7.0)):
+        torch.manual_seed(0)
+        policy = RefertrackPolicy(
+            tiny_config(num_slots=K, history_len=H, num_waypoints=M, waypoint_axis_weights=weights)
+        ).eval()
+        losses[weights] = _loss(policy, batch)
+    plain = losses[(1.0, 1.0, 1.0)]
+    assert losses[(2.0, 2.0, 2.0)] == pytest.approx(2 * plain)
+    theta = (losses[(1.0, 1.0, 4.0)] - plain) / 3  # the heading's share of the plain loss
+    assert theta > 0 and losses[(1.0, 1.0, 7.0)] == pytest.approx(plain + 6 * theta)
+    for bad in ((1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, float("nan"))):
+        with pytest.raises(ValueError, match="waypoint_axis_weights must be 3 finite numbers > 0"):
+            tiny_config(waypoint_axis_weights=bad)

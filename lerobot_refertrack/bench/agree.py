@@ -30,7 +30,19 @@ from lerobot_refertrack.stall import StallRecoveryConfig
 OBSERVABLE_SET = ("safety_s=0.1", "predict_s=0.1", "end_range=-1", "feedforward=0")  # the training labels' expert
 STALL = StallRecoveryConfig()  # its stalled() defines a stalled step, as in the stall recovery
 SCANS = {"the head": "free_space_m", "the floor scan": "floor_scan_m"}  # row name -> policy.last_output key
-COLUMNS = ("episode", "shown", "box_dx", "mode", "policy_vx", "policy_wz", "oracle_vx", "oracle_wz", "stalled")
+COLUMNS = (
+    "episode",
+    "shown",
+    "box_dx",
+    "mode",
+    "policy_vx",
+    "policy_wz",
+    "oracle_vx",
+    "oracle_wz",
+    "measured_wz",
+    "stalled",
+)
+YAW_LAW_MODE = "pursue"  # the oracle mode the yaw law is fitted on (the target in view, a free straight line)
 
 
 @dataclasses.dataclass
@@ -55,9 +67,10 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1]) if len(a) > 2 and a.std() > 0 and b.std() > 0 else float("nan")
 
 
-def summarize(steps: list[dict], outcomes: dict[int, bool]) -> dict:
-    """``steps``: one dict per step with ``COLUMNS``; ``outcomes``: episode -> success. Returns ``{"modes": rows,
-    "stalled": rows}``, the two tables of the module docstring."""
+def summarize(steps: list[dict], outcomes: dict[int, bool], hfov_deg: float = 90.0) -> dict:
+    """``steps``: one dict per step with ``COLUMNS``; ``outcomes``: episode -> success; ``hfov_deg`` the camera's.
+    Returns ``{"modes": rows, "stalled": rows, "yaw_law": {"policy": fit, "oracle": fit}}``, the tables of the module
+    docstring."""
     if not steps:
         raise ValueError("no steps to summarize")
     cols = {k: np.array([s[k] for s in steps]) for k in COLUMNS}
@@ -90,7 +103,25 @@ def summarize(steps: list[dict], outcomes: dict[int, bool]) -> dict:
                 "stalled_share": float(cols["stalled"][m].mean()) if m.any() else float("nan"),
             }
         )
-    return {"modes": rows, "stalled": stalled}
+    return {"modes": rows, "stalled": stalled, "yaw_law": yaw_laws(cols, hfov_deg)}
+
+
+def yaw_law(wz: np.ndarray, measured_wz: np.ndarray, bearing: np.ndarray) -> dict:
+    """The least-squares fit wz = a * measured_wz + g * bearing + c over N steps ((N,) each): a, g, c and R^2."""
+    x = np.stack([measured_wz, bearing, np.ones_like(bearing)], axis=1)  # (N, 3)
+    if len(wz) < 4 or np.linalg.matrix_rank(x) < 3:
+        return {"a": float("nan"), "g": float("nan"), "c": float("nan"), "r2": float("nan"), "steps": int(len(wz))}
+    coef, *_ = np.linalg.lstsq(x, wz, rcond=None)
+    total = float(((wz - wz.mean()) ** 2).sum())
+    r2 = 1.0 - float(((wz - x @ coef) ** 2).sum()) / total if total > 0 else float("nan")
+    return {"a": float(coef[0]), "g": float(coef[1]), "c": float(coef[2]), "r2": r2, "steps": int(len(wz))}
+
+
+def yaw_laws(cols: dict[str, np.ndarray], hfov_deg: float) -> dict:
+    """The policy's and the oracle's yaw laws on the steps with the target shown and the oracle in YAW_LAW_MODE."""
+    m = cols["shown"].astype(bool) & (cols["mode"] == YAW_LAW_MODE)
+    bearing = -cols["box_dx"][m] * np.radians(hfov_deg)  # (N,) rad, positive to the left like wz
+    return {who: yaw_law(cols[f"{who}_wz"][m], cols["measured_wz"][m], bearing) for who in ("policy", "oracle")}
 
 
 def free_space_errors(pred_m: np.ndarray, label_m: np.ndarray) -> dict:
@@ -131,6 +162,7 @@ def run(config: AgreeConfig) -> dict:
         expose_free_space=runner.policy.config.needs_free_space,
     )
     detector = env.unwrapped.detector
+    hfov_deg = float(env.unwrapped.cfg.hfov_deg)  # the camera's, for the box bearings of the yaw law
     free_cfg = env.unwrapped.free_space_config  # the camera's columns
     steps, outcomes = [], {}
     free_pred: dict[str, list[np.ndarray]] = {name: [] for name in SCANS}
@@ -166,6 +198,7 @@ def run(config: AgreeConfig) -> dict:
                         "policy_wz": float(action[0, 2]),
                         "oracle_vx": float(label[0]),
                         "oracle_wz": float(label[2]),
+                        "measured_wz": float(measured[2]),
                         "stalled": bool(STALL.stalled(last_vx, measured[0])),
                     }
                 )
@@ -175,7 +208,7 @@ def run(config: AgreeConfig) -> dict:
             outcomes[episode] = bool(float(info.get("sr", 0.0)) > 0)
     finally:
         env.close()
-    out = summarize(steps, outcomes)
+    out = summarize(steps, outcomes, hfov_deg)
     out["sr"] = 100.0 * float(np.mean(list(outcomes.values())))
     out["free_space"] = {
         name: free_space_errors(np.stack(pred), np.stack(free_label[name])) for name, pred in free_pred.items() if pred
@@ -196,6 +229,18 @@ def format_tables(result: dict) -> str:
         )
     lines += ["", "| episodes | n | stalled steps |", "|---|---|---|"]
     lines += [f"| {r['episodes']} | {r['n']} | {r['stalled_share']:.2f} |" for r in result["stalled"]]
+    laws = result.get("yaw_law", {})
+    if laws:
+        lines += [
+            "",
+            f"| yaw law ({YAW_LAW_MODE}, target shown) | g: per rad of bearing | a: per rad/s measured | c | R^2 "
+            "| steps |",
+            "|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {who} | {f['g']:.2f} | {f['a']:.2f} | {f['c']:.2f} | {f['r2']:.2f} | {f['steps']} |"
+            for who, f in laws.items()
+        ]
     if result.get("free_space"):
         lines += [
             "",

@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).parent.parent))
 from tiny_checkpoint import write_tiny_checkpoint  # noqa: E402
 
 
-def _step(episode, shown, mode, pwz, owz, dx=0.0, stalled=False):
+def _step(episode, shown, mode, pwz, owz, dx=0.0, stalled=False, mwz=0.0):
     return dict(
         episode=episode,
         shown=shown,
@@ -22,6 +22,7 @@ def _step(episode, shown, mode, pwz, owz, dx=0.0, stalled=False):
         policy_wz=pwz,
         oracle_vx=0.5,
         oracle_wz=owz,
+        measured_wz=mwz,
         stalled=stalled,
     )
 
@@ -68,11 +69,32 @@ def test_a_checkpoint_with_the_free_space_head_is_scored_on_it(tmp_path):
     assert out["free_space"]["the floor scan"]["steps"] == 8 and "| the floor scan |" in agree.format_tables(out)
 
 
+def test_the_yaw_law_separates_turning_to_the_target_from_copying_the_base():
+    rng = np.random.default_rng(1)
+    steps = []
+    for _ in range(60):  # the oracle turns 2.5 rad/s per rad of bearing; the policy copies half the base's turn
+        dx, mwz = rng.uniform(-0.4, 0.4), rng.uniform(-1.0, 1.0)
+        bearing = -dx * np.radians(90.0)  # positive to the left
+        steps.append(_step(0, True, "pursue", 0.5 * mwz + 0.6 * bearing + 0.1, 2.5 * bearing, dx, mwz=mwz))
+    steps.append(_step(0, False, "pursue", 9.0, -9.0, mwz=3.0))  # not shown: left out of the fit
+    steps.append(_step(0, True, "path", 9.0, -9.0, 0.3, mwz=3.0))  # another mode: left out of the fit
+    laws = agree.summarize(steps, {0: True})["yaw_law"]
+    policy, oracle = laws["policy"], laws["oracle"]
+    assert policy["steps"] == oracle["steps"] == 60
+    assert policy["g"] == pytest.approx(0.6) and policy["a"] == pytest.approx(0.5) and policy["c"] == pytest.approx(0.1)
+    assert oracle["g"] == pytest.approx(2.5) and oracle["a"] == pytest.approx(0.0, abs=1e-9)
+    assert policy["r2"] == pytest.approx(1.0)
+    assert "| policy | 0.60 | 0.50 | 0.10 | 1.00 | 60 |" in agree.format_tables(agree.summarize(steps, {0: True}))
+    few = agree.yaw_law(np.ones(2), np.ones(2), np.ones(2))
+    assert few["steps"] == 2 and np.isnan(few["g"])  # too few steps to fit: NaN, not a number made up
+
+
 def test_a_short_run_and_bad_config(tmp_path):
     ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64)
     out = agree.run(agree.AgreeConfig(f"{ckpt}@fallback_stop=false", "DT", episodes=1, image_size=64, max_steps=15))
     assert sum(r["steps"] for r in out["modes"]) == 15  # every step of the capped episode, in one row or another
     assert {r["mode"] for r in out["modes"]} <= {"pursue", "path", "hold", "backup", "unstick", "end_go", "end_hold"}
+    assert set(out["yaw_law"]) == {"policy", "oracle"}
     with pytest.raises(ValueError, match="need split STT, DT or AT"):
         agree.AgreeConfig(str(ckpt), "XX")
     with pytest.raises(ValueError, match="got the baseline 'ibvs'"):

@@ -829,8 +829,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         cmd = first_command(waypoints, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (B, 3)
         cmd = cmd.masked_fill(stop[:, None], 0.0)
         if cfg.refer_centre_gain > 0:  # servo the referred box towards the image centre (IBVS's yaw law)
-            box, slot = self.last_output["box"], self.last_output["slot"]  # (B, 4) normalized xyxy, (B,)
-            referred = slot < self.last_output["refer_logits"].shape[-1] - 1  # (B,) not <NO_EXIST>
+            box = self.last_output["box"]  # (B, 4) normalized xyxy
+            referred = self.last_output["slot"] < cfg.num_slots  # (B,) not <NO_EXIST>
             bearing = ((box[:, 0] + box[:, 2]) / 2 - 0.5) * math.radians(cfg.free_space_hfov_deg)  # (B,) rad, + right
             servo = -cfg.refer_centre_gain * bearing  # (B,) rad/s
             base = cmd[:, 2] if cfg.refer_centre_mode == "add" else torch.zeros_like(cmd[:, 2])  # "replace": servo

@@ -403,7 +403,7 @@ class RefertrackConfig(PreTrainedConfig):
     # reference code's L_nav. "mean": also averaged over the 3 axes (a third of it; this repo's loss before issue 11).
     waypoint_loss_reduction: str = "sum_axes"
     # (ours, training) weights of the squared waypoint errors per axis (x, y, theta): the tiny policy turns with a
-    # quarter of the expert's yaw gain on the target's bearing (README "AA"); a theta weight > 1 asks the loss for the
+    # fifth of the expert's yaw gain on the target's bearing (README "AA"); a theta weight > 1 asks the loss for the
     # heading. (1, 1, 1) = the paper's L_nav.
     waypoint_axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     # keyframe focus against copying (ours; Wen et al. 2021, "Keyframe-Focused Visual Imitation Learning"): a nav

@@ -105,7 +105,8 @@ def _steer(
     stuck = checked & ~found
     left = (free_m * (bearings[None] > 0)).sum(1) - (free_m * (bearings[None] < 0)).sum(1)  # (B,) more free: > 0
     freer = np.where(left >= 0, 1.0, -1.0)  # (B,)
-    turned = np.where(stuck, freer if side is None else np.where(side != 0, np.sign(side), freer), 0.0)  # (B,)
+    kept = freer if side is None else np.where(side != 0, side, freer)  # (B,) a held side wins over the freer one
+    turned = np.where(stuck, kept, 0.0)  # (B,)
     out[stuck, 0] = 0.0
     out[stuck, 2] = c.blocked_turn_rate * turned[stuck]
     return out, checked, turned

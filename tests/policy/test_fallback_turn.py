@@ -14,9 +14,17 @@ B, K, H, M = 2, 4, 4, 4
 RATE = 0.8
 
 
-def _policy(rate: float) -> RefertrackPolicy:
+def _policy(rate: float = 0.0, stop: bool = True, cap: float = 0.0) -> RefertrackPolicy:
     torch.manual_seed(0)
-    return RefertrackPolicy(tiny_config(num_slots=K, history_len=H, num_waypoints=M, fallback_turn_rate=rate)).eval()
+    config = tiny_config(
+        num_slots=K,
+        history_len=H,
+        num_waypoints=M,
+        fallback_turn_rate=rate,
+        fallback_stop=stop,
+        fallback_max_speed=cap,
+    )
+    return RefertrackPolicy(config).eval()
 
 
 def _obs(ep: dict, step: int, empty: bool) -> dict:
@@ -63,22 +71,9 @@ def test_a_negative_rate_is_refused():
             tiny_config(fallback_max_speed=bad)
 
 
-def _going(cap: float, rate: float = 0.0) -> RefertrackPolicy:
-    torch.manual_seed(0)
-    config = tiny_config(
-        num_slots=K,
-        history_len=H,
-        num_waypoints=M,
-        fallback_stop=False,
-        fallback_max_speed=cap,
-        fallback_turn_rate=rate,
-    )
-    return RefertrackPolicy(config).eval()
-
-
 def test_without_the_stop_the_turn_rides_on_the_plan():
     ep = episode(0, 3, B, K, n_valid=3)
-    turning, plain = _going(0.0, rate=RATE), _going(0.0)
+    turning, plain = _policy(RATE, stop=False), _policy(stop=False)
     plain.load_state_dict(turning.state_dict())
     for policy in (turning, plain):
         policy.reset()
@@ -92,7 +87,7 @@ def test_without_the_stop_the_turn_rides_on_the_plan():
 
 def test_max_speed_clips_the_command_only_while_nobody_is_referred():
     ep = episode(2, 2, B, K, n_valid=3)
-    capped, free = _going(0.05), _going(0.0)
+    capped, free = _policy(stop=False, cap=0.05), _policy(stop=False)
     free.load_state_dict(capped.state_dict())
     for empty in (True, False):
         capped.reset(), free.reset()

@@ -406,6 +406,10 @@ class RefertrackConfig(PreTrainedConfig):
     # fifth of the expert's yaw gain on the target's bearing (README "AA"); a theta weight > 1 asks the loss for the
     # heading. (1, 1, 1) = the paper's L_nav.
     waypoint_axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    # (ours, training) weights of the squared waypoint errors per waypoint (one per waypoint_steps entry), used as
+    # given. The command sent is the first waypoint, whose pose error is about 1/64 of the eighth's at the same
+    # velocity error, so the paper's loss spends little on it. None = all 1 (the paper's L_nav).
+    waypoint_step_weights: tuple[float, ...] | None = None
     # keyframe focus against copying (ours; Wen et al. 2021, "Keyframe-Focused Visual Imitation Learning"): a nav
     # sample's waypoint error is weighted by 1 + keyframe_weight * e, e = the RMS pose distance (m, rad) between its
     # label waypoints and those of holding the measured velocity (observation.state), weights renormalised to mean 1
@@ -620,6 +624,14 @@ class RefertrackConfig(PreTrainedConfig):
         if steps[0] < 0 or any(b <= a for a, b in zip(steps, steps[1:])) or 1 not in steps:
             raise ValueError(f"waypoint_steps must be increasing, >= 0 and contain 1 (the command sent), got {steps}")
         self.waypoint_steps = steps
+        if self.waypoint_step_weights is not None:
+            weights = tuple(float(v) for v in self.waypoint_step_weights)
+            if len(weights) != len(steps) or not all(math.isfinite(v) and v > 0 for v in weights):
+                raise ValueError(
+                    f"waypoint_step_weights must be {len(steps)} finite numbers > 0 (one per waypoint step "
+                    f"{list(steps)}) or None, got {self.waypoint_step_weights}"
+                )
+            self.waypoint_step_weights = weights
         self.check_evaluation_fields()
 
     def check_evaluation_fields(self) -> None:

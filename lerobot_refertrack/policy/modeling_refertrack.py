@@ -566,6 +566,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             w = w * kw.view(-1, 1, 1)  # (B, M, 1); the denominator below stays the count of valid waypoints
         axes = 1 if cfg.waypoint_loss_reduction == "sum_axes" else 3  # paper: summed over (x, y, theta)
         w = w * torch.tensor(cfg.waypoint_axis_weights, device=dev)  # (B, M, 3)
+        if cfg.waypoint_step_weights is not None:
+            w = w * torch.tensor(cfg.waypoint_step_weights, device=dev).view(1, -1, 1)  # (B, M, 3)
         mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (counted.sum() * axes).clamp(min=1)
         loss = loss + cfg.waypoint_loss_weight * mse
         logs["loss_waypoint"] = mse.item()

@@ -88,3 +88,21 @@ def test_waypoint_axis_weights_scale_each_axis_of_the_loss():
     for bad in ((1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, float("nan"))):
         with pytest.raises(ValueError, match="waypoint_axis_weights must be 3 finite numbers > 0"):
             tiny_config(waypoint_axis_weights=bad)
+
+
+def test_waypoint_step_weights_scale_each_waypoint_of_the_loss():
+    batch = _batch()
+
+    def loss(weights: tuple[float, ...] | None) -> float:
+        torch.manual_seed(0)
+        config = tiny_config(num_slots=K, history_len=H, num_waypoints=M, waypoint_step_weights=weights)
+        return _loss(RefertrackPolicy(config).eval(), batch)
+
+    plain = loss(None)
+    assert loss((1.0,) * M) == pytest.approx(plain)
+    assert loss((3.0,) * M) == pytest.approx(3 * plain)
+    first = (loss((5.0, 1.0, 1.0, 1.0)) - plain) / 4  # the first waypoint's share of the plain loss
+    assert 0 < first < plain and loss((9.0, 1.0, 1.0, 1.0)) == pytest.approx(plain + 8 * first)
+    for bad in ((1.0,) * (M - 1), (1.0, 0.0, 1.0, 1.0), (1.0, 1.0, float("inf"), 1.0)):
+        with pytest.raises(ValueError, match=f"waypoint_step_weights must be {M} finite numbers > 0"):
+            tiny_config(num_waypoints=M, waypoint_step_weights=bad)

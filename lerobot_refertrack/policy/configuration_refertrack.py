@@ -145,6 +145,13 @@ class RefertrackAdamWConfig(AdamWConfig):
     fused: bool | None = None
 
 
+def _positive_weights(values: tuple[float, ...], n: int) -> tuple[float, ...] | None:
+    """``values`` as floats when they are ``n`` finite numbers > 0 (loss weights per axis or per waypoint), else
+    None."""
+    weights = tuple(float(v) for v in values)
+    return weights if len(weights) == n and all(math.isfinite(v) and v > 0 for v in weights) else None
+
+
 @PreTrainedConfig.register_subclass("refertrack")
 @dataclass
 class RefertrackConfig(PreTrainedConfig):
@@ -544,9 +551,11 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(
                 f"cnn_channels and cnn_strides must have the same length, got {self.cnn_channels} / {self.cnn_strides}"
             )
-        weights = tuple(float(v) for v in self.waypoint_axis_weights)
-        if len(weights) != 3 or not all(math.isfinite(v) and v > 0 for v in weights):
-            raise ValueError(f"waypoint_axis_weights must be 3 finite numbers > 0 (x, y, theta), got {weights}")
+        weights = _positive_weights(self.waypoint_axis_weights, 3)
+        if weights is None:
+            raise ValueError(
+                f"waypoint_axis_weights must be 3 finite numbers > 0 (x, y, theta), got {self.waypoint_axis_weights}"
+            )
         self.waypoint_axis_weights = weights
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
@@ -625,8 +634,8 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"waypoint_steps must be increasing, >= 0 and contain 1 (the command sent), got {steps}")
         self.waypoint_steps = steps
         if self.waypoint_step_weights is not None:
-            weights = tuple(float(v) for v in self.waypoint_step_weights)
-            if len(weights) != len(steps) or not all(math.isfinite(v) and v > 0 for v in weights):
+            weights = _positive_weights(self.waypoint_step_weights, len(steps))
+            if weights is None:
                 raise ValueError(
                     f"waypoint_step_weights must be {len(steps)} finite numbers > 0 (one per waypoint step "
                     f"{list(steps)}) or None, got {self.waypoint_step_weights}"

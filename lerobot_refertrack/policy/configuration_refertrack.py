@@ -417,6 +417,15 @@ class RefertrackConfig(PreTrainedConfig):
     # given. The command sent is the first waypoint, whose pose error is about 1/64 of the eighth's at the same
     # velocity error, so the paper's loss spends little on it. None = all 1 (the paper's L_nav).
     waypoint_step_weights: tuple[float, ...] | None = None
+    # (ours) several plans per step (multiple-hypothesis prediction): the planner decodes planner_modes plans and a
+    # score for each; training fits the label's nearest plan (relaxed winner-take-all, the others weighted
+    # planner_mode_eps in all) and the scores to which plan that was (CE, weight planner_mode_loss_weight); the
+    # command comes from the best-scored plan. The expert switches between pursuing, routing by its map, backing up
+    # and unsticking, and one MSE plan fits their mean (README "AC"). Plan 0 is the single plan's head, so a
+    # checkpoint with one plan loads and its plan starts as plan 0. 1 = the paper's single plan.
+    planner_modes: int = 1
+    planner_mode_eps: float = 0.05
+    planner_mode_loss_weight: float = 1.0
     # keyframe focus against copying (ours; Wen et al. 2021, "Keyframe-Focused Visual Imitation Learning"): a nav
     # sample's waypoint error is weighted by 1 + keyframe_weight * e, e = the RMS pose distance (m, rad) between its
     # label waypoints and those of holding the measured velocity (observation.state), weights renormalised to mean 1
@@ -559,6 +568,12 @@ class RefertrackConfig(PreTrainedConfig):
         self.waypoint_axis_weights = weights
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
+        if isinstance(self.planner_modes, bool) or not isinstance(self.planner_modes, int) or self.planner_modes < 1:
+            raise ValueError(f"planner_modes must be an integer >= 1 (1 = one plan), got {self.planner_modes!r}")
+        if not 0.0 <= self.planner_mode_eps < 1.0:
+            raise ValueError(f"planner_mode_eps must be in [0, 1), got {self.planner_mode_eps}")
+        if not self.planner_mode_loss_weight >= 0:
+            raise ValueError(f"planner_mode_loss_weight must be >= 0, got {self.planner_mode_loss_weight}")
         if not self.refer_absent_weight >= 0:  # NaN too
             raise ValueError(f"refer_absent_weight must be >= 0 (0 = off), got {self.refer_absent_weight}")
         if self.aux_attribute_loss_weight < 0:

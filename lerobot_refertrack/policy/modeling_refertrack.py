@@ -39,9 +39,11 @@ from lerobot_refertrack.policy.planner import (
     PlannerHead,
     first_command,
     keyframe_weights,
+    pick_plan,
     waypoint_targets,
     waypoint_valid,
     waypoints_to_commands,
+    winner_take_all,
 )
 from lerobot_refertrack.policy.sequence import SequenceLayout, build_prefix, sequence_positions
 from lerobot_refertrack.policy.tokenizer import (
@@ -233,6 +235,10 @@ class RefertrackPolicy(PreTrainedPolicy):
         if config.free_space_to_planner:  # ours: that prediction, added to the planner's input
             self.act_free = indicator_mlp(config.free_space_columns, d, config.indicator_mlp_norm)
         self.planner = PlannerHead(d, config.num_waypoints, tuple(config.waypoint_scale))
+        if config.planner_modes > 1:  # ours: plans 1..K-1 and a score per plan (plan 0 is self.planner's)
+            extra = (config.planner_modes - 1) * config.num_waypoints
+            self.planner_alt = PlannerHead(d, extra, tuple(config.waypoint_scale))
+            self.planner_score = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, config.planner_modes))
         self.layout = SequenceLayout(
             instr_len=config.max_instruction_tokens,
             num_slots=k,
@@ -315,7 +321,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         for n, p in self.named_parameters():
             if not p.requires_grad:
                 continue
-            groups["llm" if n.startswith("llm.") else "head" if n.startswith("planner.") else "new"].append(p)
+            head = n.startswith(("planner.", "planner_alt.", "planner_score."))
+            groups["llm" if n.startswith("llm.") else "head" if head else "new"].append(p)
         lr = {"llm": self.config.lr_llm, "head": self.config.lr_head, "new": self.config.lr_new}
         return [{"params": ps, "lr": lr[g]} for g, ps in groups.items() if ps]
 
@@ -454,15 +461,31 @@ class RefertrackPolicy(PreTrainedPolicy):
             act = act + state.unsqueeze(1)
         return torch.cat([words, act], dim=1)
 
-    def _plan(self, h_act: torch.Tensor, box: torch.Tensor | None, free: torch.Tensor | None) -> torch.Tensor:
-        """(B, D) hidden state at the act token -> (B, M, 3) waypoints; with ``answer_box`` the planner also reads
-        the chosen row's (B, 4) box through its own MLP, added to the hidden state, and with ``free_space_to_planner``
-        the (B, F) predicted free space (detached: the head learns from its label only)."""
+    def _plans(
+        self, h_act: torch.Tensor, box: torch.Tensor | None, free: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, D) hidden state at the act token -> (B, K, M, 3) the K = planner_modes plans and their (B, K) scores
+        (None for one plan). With ``answer_box`` the planner also reads the chosen row's (B, 4) box through its own
+        MLP, added to the hidden state, and with ``free_space_to_planner`` the (B, F) predicted free space
+        (detached: the head learns from its label only)."""
         if self.config.answer_box and box is not None:
             h_act = h_act + self.act_box(box)
         if self.config.free_space_to_planner and free is not None:
             h_act = h_act + self.act_free(free.detach())
-        return self.planner(h_act)
+        first = self.planner(h_act).unsqueeze(1)  # (B, 1, M, 3)
+        if self.config.planner_modes == 1:
+            return first, None
+        rest = self.planner_alt(h_act).view(first.shape[0], -1, *first.shape[2:])  # (B, K-1, M, 3)
+        return torch.cat([first, rest], dim=1), self.planner_score(h_act.float())  # (B, K, M, 3), (B, K)
+
+    @staticmethod
+    def _best(plans: torch.Tensor, scores: torch.Tensor | None) -> torch.Tensor:
+        """(B, K, M, 3), (B, K) or None -> (B, M, 3) the waypoints sent: the best-scored plan (the only one)."""
+        return plans[:, 0] if scores is None else pick_plan(plans, scores)
+
+    def _plan(self, h_act: torch.Tensor, box: torch.Tensor | None, free: torch.Tensor | None) -> torch.Tensor:
+        """(B, D) hidden state at the act token -> (B, M, 3) waypoints: the best-scored of ``_plans``."""
+        return self._best(*self._plans(h_act, box, free))
 
     def _free_space(self, fmap: torch.Tensor | None) -> torch.Tensor | None:
         """(B, C, g, g) the current frame's map -> (B, F) predicted free space in [0, 1] of the range; None if off."""
@@ -568,9 +591,18 @@ class RefertrackPolicy(PreTrainedPolicy):
         w = w * torch.tensor(cfg.waypoint_axis_weights, device=dev)  # (B, M, 3)
         if cfg.waypoint_step_weights is not None:
             w = w * torch.tensor(cfg.waypoint_step_weights, device=dev).view(1, -1, 1)  # (B, M, 3)
-        mse = ((out["waypoints"].float() - target_wp) ** 2 * w).sum() / (counted.sum() * axes).clamp(min=1)
-        loss = loss + cfg.waypoint_loss_weight * mse
-        logs["loss_waypoint"] = mse.item()
+        denom = (counted.sum() * axes).clamp(min=1)
+        per_plan = ((out["plans"].float() - target_wp.unsqueeze(1)) ** 2 * w.unsqueeze(1)).sum((2, 3))  # (B, K)
+        plan_w, winner = winner_take_all(per_plan, cfg.planner_mode_eps)  # (B, K), (B,)
+        loss = loss + cfg.waypoint_loss_weight * (plan_w * per_plan).sum() / denom
+        logs["loss_waypoint"] = (per_plan.gather(1, winner[:, None]).sum() / denom).item()  # the nearest plan's
+        if out["plan_scores"] is not None:
+            fitted = counted.any(1)  # (B,) the rows with a label
+            if fitted.any():
+                mode_ce = F.cross_entropy(out["plan_scores"][fitted], winner[fitted])
+                loss = loss + cfg.planner_mode_loss_weight * mode_ce
+                logs["loss_plan_score"] = mode_ce.item()
+                logs["plan_score_acc"] = (out["plan_scores"][fitted].argmax(-1) == winner[fitted]).float().mean().item()
 
         if cfg.use_refer_cot:
             ce = F.cross_entropy(out["refer_logits"], out["slot_label"], reduction="none")  # (B,)
@@ -784,7 +816,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         free = result["free_space"] = self._free_space(cur_fmap)  # (B, F) or None
         if not cfg.use_refer_cot:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, self._positions(mask))
-            result["waypoints"] = self._plan(hidden[:, -1], None, free)
+            result["plans"], result["plan_scores"] = self._plans(hidden[:, -1], None, free)
+            result["waypoints"] = self._best(result["plans"], result["plan_scores"])  # (B, M, 3)
             return result
 
         box = self._chosen(cat_all[:, -1] * valid_all[:, -1].unsqueeze(-1), slot_label)  # (B, 4)
@@ -793,7 +826,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         hidden, _ = self._llm(full, full_mask, self._positions(full_mask))
         lp = self.layout.length
         result["refer_logits"] = self._refer_logits(hidden[:, lp - 1], hidden[:, :lp], valid_all[:, -1])
-        result["waypoints"] = self._plan(hidden[:, -1], box, free)  # (B, M, 3)
+        result["plans"], result["plan_scores"] = self._plans(hidden[:, -1], box, free)  # (B, K, M, 3), (B, K)
+        result["waypoints"] = self._best(result["plans"], result["plan_scores"])  # (B, M, 3)
         result["h_answer"] = hidden[:, lp - 1 : lp + 1]  # states predicting [<ped_k>, </reasoning_refer>]
         return result
 

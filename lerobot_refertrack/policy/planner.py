@@ -13,6 +13,7 @@ is the origin, step 4 skipped). The command sent is always the waypoint at step 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -123,3 +124,22 @@ class PlannerHead(nn.Module):
         """(B, D) hidden state at <act> -> (B, M, 3) waypoints."""
         out = torch.tanh(self.net(h_act.float())).view(-1, self.m, 3)
         return out * self.scale
+
+
+def winner_take_all(errors: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, K) per-plan losses -> (B, K) loss weights and (B,) the winners (the plan nearest each label).
+
+    The relaxed winner-take-all of multiple-hypothesis prediction (Rupprecht et al. 2017): the winner's loss counts
+    ``1 - eps``, each other plan's ``eps / (K - 1)``, so a plan that never wins still learns. K = 1: weight 1."""
+    k = errors.shape[-1]
+    winner = errors.detach().argmin(-1)  # (B,)
+    won = F.one_hot(winner, k).to(errors.dtype)  # (B, K)
+    if k == 1:
+        return won, winner
+    return won * (1.0 - eps) + (1.0 - won) * (eps / (k - 1)), winner
+
+
+def pick_plan(plans: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
+    """(B, K, M, 3) plans, (B, K) scores -> (B, M, 3) the best-scored plan of each row."""
+    best = scores.argmax(-1)  # (B,)
+    return plans[torch.arange(plans.shape[0], device=plans.device), best]

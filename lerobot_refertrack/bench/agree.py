@@ -9,7 +9,9 @@ oracle's, and of the oracle's with the target box's horizontal offset, and the m
 speed gaps. Then, per episode outcome, the share of *stalled* steps (a forward command > 0.2 m/s, measured
 |vx| < 0.05 m/s). The free-space scans the checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor
 scan (``@steer_free_space=floor``), also get their error against the simulator's label on these held-out frames,
-beside the floor of predicting each column's mean. Run it as::
+beside the floor of predicting each column's mean. A checkpoint with several plans (``planner_modes``) also gets the
+yaw law of each plan's command, of the plan nearest the oracle's yaw rate at each step (what a perfect score would
+pick), and the share of steps each plan was sent. Run it as::
 
     refertrack-bench agree --policy-path checkpoints/refertrack_tiny_v5@fallback_stop=false --split STT --episodes 10
 
@@ -42,6 +44,7 @@ COLUMNS = (
     "measured_wz",
     "stalled",
 )
+PLAN_COLUMNS = ("plan_wz", "plan_sent")  # with several plans: (K,) each plan's command yaw rate, the one sent
 YAW_LAW_MODE = "pursue"  # the oracle mode the yaw law is fitted on (the target in view, a free straight line)
 
 
@@ -73,7 +76,7 @@ def summarize(steps: list[dict], outcomes: dict[int, bool], hfov_deg: float = 90
     docstring."""
     if not steps:
         raise ValueError("no steps to summarize")
-    cols = {k: np.array([s[k] for s in steps]) for k in COLUMNS}
+    cols = {k: np.array([s[k] for s in steps]) for k in COLUMNS + (PLAN_COLUMNS if "plan_wz" in steps[0] else ())}
     rows = []
     for shown in (True, False):
         here = cols["shown"] == shown
@@ -118,10 +121,22 @@ def yaw_law(wz: np.ndarray, measured_wz: np.ndarray, bearing: np.ndarray) -> dic
 
 
 def yaw_laws(cols: dict[str, np.ndarray], hfov_deg: float) -> dict:
-    """The policy's and the oracle's yaw laws on the steps with the target shown and the oracle in YAW_LAW_MODE."""
+    """The policy's and the oracle's yaw laws on the steps with the target shown and the oracle in YAW_LAW_MODE;
+    with ``plan_wz`` (N, K) also each plan's (with the share of those steps it was sent) and the oracle-nearest
+    plan's."""
     m = cols["shown"].astype(bool) & (cols["mode"] == YAW_LAW_MODE)
     bearing = -cols["box_dx"][m] * np.radians(hfov_deg)  # (N,) rad, positive to the left like wz
-    return {who: yaw_law(cols[f"{who}_wz"][m], cols["measured_wz"][m], bearing) for who in ("policy", "oracle")}
+    measured = cols["measured_wz"][m]
+    laws = {who: yaw_law(cols[f"{who}_wz"][m], measured, bearing) for who in ("policy", "oracle")}
+    if "plan_wz" in cols:
+        plan_wz = cols["plan_wz"][m]  # (N, K)
+        for j in range(plan_wz.shape[1]):
+            laws[f"plan {j}"] = yaw_law(plan_wz[:, j], measured, bearing) | {
+                "sent": float((cols["plan_sent"][m] == j).mean()) if m.any() else float("nan")
+            }
+        nearest = np.abs(plan_wz - cols["oracle_wz"][m][:, None]).argmin(1)  # (N,)
+        laws["the plan nearest the oracle's"] = yaw_law(plan_wz[np.arange(len(nearest)), nearest], measured, bearing)
+    return laws
 
 
 def free_space_errors(pred_m: np.ndarray, label_m: np.ndarray) -> dict:
@@ -133,6 +148,18 @@ def free_space_errors(pred_m: np.ndarray, label_m: np.ndarray) -> dict:
         "corr": _corr(pred_m.ravel(), label_m.ravel()),
         "steps": int(len(label_m)),
     }
+
+
+def _plan_columns(policy) -> dict:
+    """The last step's ``PLAN_COLUMNS`` of env 0 when the policy has several plans, else none."""
+    from lerobot_refertrack.policy.planner import first_command
+
+    out = policy.last_output
+    if "plans" not in out:
+        return {}
+    cfg = policy.config
+    commands = first_command(out["plans"][0], cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (K, 3)
+    return {"plan_wz": commands[:, 2].tolist(), "plan_sent": int(out["plan_scores"][0].argmax())}
 
 
 def run(config: AgreeConfig) -> dict:
@@ -189,7 +216,8 @@ def run(config: AgreeConfig) -> dict:
                 box = detector.last_boxes[sources.index(state.target.id)] if shown else None
                 measured = np.asarray(obs["agent_pos"], dtype=np.float64)
                 steps.append(
-                    {
+                    _plan_columns(runner.policy)
+                    | {
                         "episode": episode,
                         "shown": shown,
                         "box_dx": float((box[0] + box[2]) / 2 / config.image_size - 0.5) if shown else 0.0,
@@ -234,13 +262,14 @@ def format_tables(result: dict) -> str:
         lines += [
             "",
             f"| yaw law ({YAW_LAW_MODE}, target shown) | g: per rad of bearing | a: per rad/s measured | c | R^2 "
-            "| steps |",
-            "|---|---|---|---|---|---|",
+            "| steps | share sent |",
+            "|---|---|---|---|---|---|---|",
         ]
-        lines += [
-            f"| {who} | {f['g']:.2f} | {f['a']:.2f} | {f['c']:.2f} | {f['r2']:.2f} | {f['steps']} |"
-            for who, f in laws.items()
-        ]
+        for who, f in laws.items():
+            sent = f"{f['sent']:.2f}" if "sent" in f else ""  # a plan's share of the steps it was sent
+            lines.append(
+                f"| {who} | {f['g']:.2f} | {f['a']:.2f} | {f['c']:.2f} | {f['r2']:.2f} | {f['steps']} | {sent} |"
+            )
     if result.get("free_space"):
         lines += [
             "",

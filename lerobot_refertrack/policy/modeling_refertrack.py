@@ -483,10 +483,6 @@ class RefertrackPolicy(PreTrainedPolicy):
         """(B, K, M, 3), (B, K) or None -> (B, M, 3) the waypoints sent: the best-scored plan (the only one)."""
         return plans[:, 0] if scores is None else pick_plan(plans, scores)
 
-    def _plan(self, h_act: torch.Tensor, box: torch.Tensor | None, free: torch.Tensor | None) -> torch.Tensor:
-        """(B, D) hidden state at the act token -> (B, M, 3) waypoints: the best-scored of ``_plans``."""
-        return self._best(*self._plans(h_act, box, free))
-
     def _free_space(self, fmap: torch.Tensor | None) -> torch.Tensor | None:
         """(B, C, g, g) the current frame's map -> (B, F) predicted free space in [0, 1] of the range; None if off."""
         if self.config.aux_free_space_loss_weight == 0:
@@ -1010,14 +1006,15 @@ class RefertrackPolicy(PreTrainedPolicy):
             else:  # full recompute of prefix + answer
                 full = torch.cat([embeds, answer], dim=1)
                 h2, _ = self._llm(full, mask2, self._positions(mask2))
-            waypoints = self._plan(h2[:, -1], box, free)  # (B, M, 3)
+            plans, scores = self._plans(h2[:, -1], box, free)  # (B, K, M, 3), (B, K) or None
         else:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, positions)
-            waypoints = self._plan(hidden[:, -1], None, free)  # (B, M, 3)
+            plans, scores = self._plans(hidden[:, -1], None, free)  # (B, K, M, 3), (B, K) or None
             logits = None
             slot = torch.full((b,), k, dtype=torch.long, device=dev)
             box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
             box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
+        waypoints = self._best(plans, scores)  # (B, M, 3)
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
         # the ablation "TVBI from ground-truth boxes": the FIFO gets the target's true box, not the referred row
         fifo_box = true_box if cfg.tvbi_boxes == "ground_truth" else box  # (B, 4), zeros for not seen / <NO_EXIST>
@@ -1027,6 +1024,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        if scores is not None:  # planner_modes > 1: every plan and its score
+            self.last_output.update(plans=plans, plan_scores=scores)
         if gate_cos is not None:
             self.last_output["gate_cos"] = gate_cos  # (B,) NaN: no referral or no template yet
         if free is not None:

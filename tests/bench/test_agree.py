@@ -84,9 +84,27 @@ def test_the_yaw_law_separates_turning_to_the_target_from_copying_the_base():
     assert policy["g"] == pytest.approx(0.6) and policy["a"] == pytest.approx(0.5) and policy["c"] == pytest.approx(0.1)
     assert oracle["g"] == pytest.approx(2.5) and oracle["a"] == pytest.approx(0.0, abs=1e-9)
     assert policy["r2"] == pytest.approx(1.0)
-    assert "| policy | 0.60 | 0.50 | 0.10 | 1.00 | 60 |" in agree.format_tables(agree.summarize(steps, {0: True}))
+    assert "| policy | 0.60 | 0.50 | 0.10 | 1.00 | 60 |  |" in agree.format_tables(agree.summarize(steps, {0: True}))
     few = agree.yaw_law(np.ones(2), np.ones(2), np.ones(2))
     assert few["steps"] == 2 and np.isnan(few["g"])  # too few steps to fit: NaN, not a number made up
+
+
+def test_with_several_plans_each_plan_and_the_oracle_nearest_get_a_yaw_law():
+    rng = np.random.default_rng(2)
+    steps = []
+    for i in range(60):  # plan 0 turns 0.5 per rad of bearing, plan 1 the oracle's 2.5; plan 0 is sent 2 steps in 3
+        dx, mwz = rng.uniform(-0.4, 0.4), rng.uniform(-1.0, 1.0)
+        bearing = -dx * np.radians(90.0)
+        plans = [0.5 * bearing, 2.5 * bearing + 0.01]
+        sent = 0 if i % 3 else 1
+        step = _step(0, True, "pursue", plans[sent], 2.5 * bearing, dx, mwz=mwz)
+        steps.append(step | {"plan_wz": plans, "plan_sent": sent})
+    result = agree.summarize(steps, {0: True})
+    laws = result["yaw_law"]
+    assert laws["plan 0"]["g"] == pytest.approx(0.5) and laws["plan 1"]["g"] == pytest.approx(2.5)
+    assert laws["plan 0"]["sent"] == pytest.approx(40 / 60) and laws["plan 1"]["sent"] == pytest.approx(20 / 60)
+    assert laws["the plan nearest the oracle's"]["g"] == pytest.approx(2.5)
+    assert "| plan 1 | 2.50 | 0.00 | 0.01 | 1.00 | 60 | 0.33 |" in agree.format_tables(result)
 
 
 def test_a_short_run_and_bad_config(tmp_path):
@@ -95,6 +113,9 @@ def test_a_short_run_and_bad_config(tmp_path):
     assert sum(r["steps"] for r in out["modes"]) == 15  # every step of the capped episode, in one row or another
     assert {r["mode"] for r in out["modes"]} <= {"pursue", "path", "hold", "backup", "unstick", "end_go", "end_hold"}
     assert set(out["yaw_law"]) == {"policy", "oracle"}
+    multi = write_tiny_checkpoint(tmp_path / "multi", num_slots=4, image_size=64, planner_modes=2)
+    out = agree.run(agree.AgreeConfig(f"{multi}@fallback_stop=false", "DT", episodes=1, image_size=64, max_steps=15))
+    assert set(out["yaw_law"]) == {"policy", "oracle", "plan 0", "plan 1", "the plan nearest the oracle's"}
     with pytest.raises(ValueError, match="need split STT, DT or AT"):
         agree.AgreeConfig(str(ckpt), "XX")
     with pytest.raises(ValueError, match="got the baseline 'ibvs'"):

@@ -63,12 +63,14 @@ def test_the_planner_reads_the_prediction_detached():
     out = policy.predict_window(batch)
     h = torch.randn(B, policy.d_model)
     free = out["free_space"]
-    assert not torch.allclose(policy._plan(h, None, free), policy._plan(h, None, torch.zeros_like(free)))
+    assert not torch.allclose(
+        policy._plans(h, None, free)[0][:, 0], policy._plans(h, None, torch.zeros_like(free))[0][:, 0]
+    )
     out["waypoints"].sum().backward()  # the waypoints' gradient stops at the prediction
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in policy.free_space_head.parameters())
     assert policy.act_free[0].weight.grad.abs().sum() > 0
     off = _policy(aux_free_space_loss_weight=1.0).eval()
-    torch.testing.assert_close(off._plan(h, None, free), off._plan(h, None, torch.zeros_like(free)))
+    torch.testing.assert_close(off._plans(h, None, free)[0][:, 0], off._plans(h, None, torch.zeros_like(free))[0][:, 0])
 
 
 def test_streaming_reports_the_prediction_in_metres():

@@ -90,7 +90,11 @@ def test_streaming_sends_the_best_scored_plan():
     torch.testing.assert_close(first, _streamed(single, ep))  # plan 0 is the one-plan head's
     with torch.no_grad():
         multi.planner_score[1].bias.copy_(torch.tensor([0.0, 0.0, 5.0]))  # plan 2 always best
-    assert not torch.allclose(_streamed(multi, ep), first)
+    sent = _streamed(multi, ep)
+    assert not torch.allclose(sent, first)
+    assert multi.last_output["plans"].shape == (2, 3, M, 3) and multi.last_output["plan_scores"].shape == (2, 3)
+    assert torch.equal(sent, multi.last_output["plans"][:, 2])
+    assert "plans" not in single.last_output  # one plan: nothing more to show
 
 
 def test_a_one_plan_checkpoint_loads_into_plan_zero():
@@ -101,7 +105,7 @@ def test_a_one_plan_checkpoint_loads_into_plan_zero():
     assert not unexpected and missing and all(n.startswith(("planner_alt.", "planner_score.")) for n in missing)
     h = torch.randn(2, single.d_model)
     with torch.no_grad():
-        torch.testing.assert_close(multi._plans(h, None, None)[0][:, 0], single._plan(h, None, None))
+        torch.testing.assert_close(multi._plans(h, None, None)[0][:, 0], single._plans(h, None, None)[0][:, 0])
     assert not hasattr(single, "planner_alt")
 
 

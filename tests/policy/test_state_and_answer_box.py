@@ -112,8 +112,10 @@ def test_answer_box_feeds_the_chosen_box_to_the_planner():
     h = torch.randn(B, policy.d_model)
     with torch.no_grad():
         box = torch.rand(B, 4)
-        torch.testing.assert_close(policy._plan(h, box, None), policy.planner(h + policy.act_box(box)))
-        assert not torch.allclose(policy._plan(h, box, None), policy._plan(h, torch.zeros(B, 4), None))
+        torch.testing.assert_close(policy._plans(h, box, None)[0][:, 0], policy.planner(h + policy.act_box(box)))
+        assert not torch.allclose(
+            policy._plans(h, box, None)[0][:, 0], policy._plans(h, torch.zeros(B, 4), None)[0][:, 0]
+        )
         moved = {**batch, schema.CATALOG_BOXES_KEY: batch[schema.CATALOG_BOXES_KEY].clone()}
         moved[schema.CATALOG_BOXES_KEY][0, -1, 0] += 0.05  # row 0 = the referred row of sample 0
         out, out2 = policy.predict_window(batch)["waypoints"], policy.predict_window(moved)["waypoints"]

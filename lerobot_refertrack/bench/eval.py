@@ -79,6 +79,7 @@ EVAL_SWITCHES = {
     "steer_horizon_s": float,
     "steer_clearance_m": float,
     "steer_hold_turn": _bool,  # true: a turn in place keeps its side until a forward command (avoid.HeldSteering)
+    "planner_send": int,  # with several plans (planner_modes): k always sends plan k, -1 the best-scored
 }
 STALL = StallRecoveryConfig()  # its definition of a stalled step (a forward command the base did not follow)
 INSTRUCTION_SETS = ("train", "heldout", "human")  # the env's two phrasing sets, and bench/human_instructions.json

@@ -426,6 +426,9 @@ class RefertrackConfig(PreTrainedConfig):
     planner_modes: int = 1
     planner_mode_eps: float = 0.05
     planner_mode_loss_weight: float = 1.0
+    # (ours, evaluation) the plan sent with several plans: -1 the best-scored (as trained), k always plan k (a probe of
+    # what each plan does in closed loop, README "AC")
+    planner_send: int = -1
     # keyframe focus against copying (ours; Wen et al. 2021, "Keyframe-Focused Visual Imitation Learning"): a nav
     # sample's waypoint error is weighted by 1 + keyframe_weight * e, e = the RMS pose distance (m, rad) between its
     # label waypoints and those of holding the measured velocity (observation.state), weights renormalised to mean 1
@@ -666,6 +669,10 @@ class RefertrackConfig(PreTrainedConfig):
                 f"command_horizon must be one of the waypoint steps >= 1 {[s for s in self.waypoint_steps if s >= 1]}, "
                 f"got {self.command_horizon}"
             )
+        if isinstance(self.planner_send, bool) or not isinstance(self.planner_send, int) or self.planner_send < -1:
+            raise ValueError(f"planner_send must be -1 (the best-scored plan) or a plan index, got {self.planner_send!r}")
+        if self.planner_send >= self.planner_modes:
+            raise ValueError(f"planner_send={self.planner_send} needs planner_modes > it, got {self.planner_modes}")
         if not self.refer_track_bonus >= 0:  # NaN too
             raise ValueError(f"refer_track_bonus must be >= 0 logits (0 = off), got {self.refer_track_bonus}")
         if not self.refer_centre_gain >= 0:  # NaN too

@@ -478,10 +478,12 @@ class RefertrackPolicy(PreTrainedPolicy):
         rest = self.planner_alt(h_act).view(first.shape[0], -1, *first.shape[2:])  # (B, K-1, M, 3)
         return torch.cat([first, rest], dim=1), self.planner_score(h_act.float())  # (B, K, M, 3), (B, K)
 
-    @staticmethod
-    def _best(plans: torch.Tensor, scores: torch.Tensor | None) -> torch.Tensor:
-        """(B, K, M, 3), (B, K) or None -> (B, M, 3) the waypoints sent: the best-scored plan (the only one)."""
-        return plans[:, 0] if scores is None else pick_plan(plans, scores)
+    def _best(self, plans: torch.Tensor, scores: torch.Tensor | None) -> torch.Tensor:
+        """(B, K, M, 3), (B, K) or None -> (B, M, 3) the waypoints sent: the best-scored plan (the only one), or
+        plan ``planner_send`` when that is set."""
+        if scores is None or self.config.planner_send >= 0:
+            return plans[:, max(self.config.planner_send, 0)]
+        return pick_plan(plans, scores)
 
     def _free_space(self, fmap: torch.Tensor | None) -> torch.Tensor | None:
         """(B, C, g, g) the current frame's map -> (B, F) predicted free space in [0, 1] of the range; None if off."""

@@ -95,6 +95,8 @@ def test_streaming_sends_the_best_scored_plan():
     assert multi.last_output["plans"].shape == (2, 3, M, 3) and multi.last_output["plan_scores"].shape == (2, 3)
     assert torch.equal(sent, multi.last_output["plans"][:, 2])
     assert "plans" not in single.last_output  # one plan: nothing more to show
+    multi.config.planner_send = 1  # the probe: plan 1 whatever the scores
+    assert torch.equal(_streamed(multi, ep), multi.last_output["plans"][:, 1])
 
 
 def test_a_one_plan_checkpoint_loads_into_plan_zero():
@@ -116,8 +118,16 @@ def test_a_one_plan_checkpoint_loads_into_plan_zero():
         ("planner_modes", 2.5, "planner_modes must be an integer >= 1"),
         ("planner_mode_eps", 1.0, r"planner_mode_eps must be in \[0, 1\)"),
         ("planner_mode_loss_weight", -1.0, "planner_mode_loss_weight must be >= 0"),
+        ("planner_send", 1, "planner_send=1 needs planner_modes > it, got 1"),
+        ("planner_send", -2, "planner_send must be -1"),
     ],
 )
 def test_bad_values_are_named(field, value, message):
     with pytest.raises(ValueError, match=message):
         tiny_config(**{field: value})
+
+
+def test_the_plan_sent_is_an_evaluation_switch():
+    from lerobot_refertrack.bench.eval import split_switches
+
+    assert split_switches("m=ckpt@planner_send=0") == ("m=ckpt", {"planner_send": 0})

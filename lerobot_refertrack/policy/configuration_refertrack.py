@@ -670,7 +670,9 @@ class RefertrackConfig(PreTrainedConfig):
                 f"got {self.command_horizon}"
             )
         if isinstance(self.planner_send, bool) or not isinstance(self.planner_send, int) or self.planner_send < -1:
-            raise ValueError(f"planner_send must be -1 (the best-scored plan) or a plan index, got {self.planner_send!r}")
+            raise ValueError(
+                f"planner_send must be -1 (the best-scored plan) or a plan index >= 0, got {self.planner_send!r}"
+            )
         if self.planner_send >= self.planner_modes:
             raise ValueError(f"planner_send={self.planner_send} needs planner_modes > it, got {self.planner_modes}")
         if not self.refer_track_bonus >= 0:  # NaN too

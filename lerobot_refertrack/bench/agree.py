@@ -159,7 +159,8 @@ def _plan_columns(policy) -> dict:
         return {}
     cfg = policy.config
     commands = first_command(out["plans"][0], cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (K, 3)
-    return {"plan_wz": commands[:, 2].tolist(), "plan_sent": int(out["plan_scores"][0].argmax())}
+    sent = cfg.planner_send if cfg.planner_send >= 0 else int(out["plan_scores"][0].argmax())  # as _best sends
+    return {"plan_wz": commands[:, 2].tolist(), "plan_sent": sent}
 
 
 def run(config: AgreeConfig) -> dict:

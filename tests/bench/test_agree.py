@@ -122,3 +122,21 @@ def test_a_short_run_and_bad_config(tmp_path):
         agree.run(agree.AgreeConfig("ibvs", "STT", episodes=1, image_size=64, max_steps=2))
     with pytest.raises(ValueError, match="unknown switch 'speed'"):
         agree.run(agree.AgreeConfig(f"{ckpt}@speed=2", "STT", episodes=1, image_size=64, max_steps=2))
+
+
+def test_the_plan_recorded_as_sent_is_the_one_sent():
+    from types import SimpleNamespace
+
+    import torch
+
+    from lerobot_refertrack.policy import RefertrackConfig
+
+    cfg = RefertrackConfig(preset="tiny", planner_modes=3, num_waypoints=8)
+    plans = torch.zeros(1, 3, 8, 3)
+    plans[0, :, 0, 2] = torch.tensor([0.1, 0.2, 0.3])  # the first waypoint's heading: wz = heading / dt
+    policy = SimpleNamespace(config=cfg, last_output={"plans": plans, "plan_scores": torch.tensor([[0.0, 3.0, 1.0]])})
+    cols = agree._plan_columns(policy)
+    assert cols["plan_sent"] == 1 and cols["plan_wz"] == pytest.approx([0.1 / cfg.dt, 0.2 / cfg.dt, 0.3 / cfg.dt])
+    cfg.planner_send = 2
+    assert agree._plan_columns(policy)["plan_sent"] == 2
+    assert agree._plan_columns(SimpleNamespace(config=cfg, last_output={})) == {}

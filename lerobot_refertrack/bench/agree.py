@@ -9,9 +9,10 @@ oracle's, and of the oracle's with the target box's horizontal offset, and the m
 speed gaps. Then, per episode outcome, the share of *stalled* steps (a forward command > 0.2 m/s, measured
 |vx| < 0.05 m/s). The free-space scans the checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor
 scan (``@steer_free_space=floor``), also get their error against the simulator's label on these held-out frames,
-beside the floor of predicting each column's mean. A checkpoint with several plans (``planner_modes``) also gets the
-yaw law of each plan's command, of the plan nearest the oracle's yaw rate at each step (what a perfect score would
-pick), and the share of steps each plan was sent. Run it as::
+beside the floor of predicting each column's mean. The yaw law is also fitted to the planner's own command (``plan
+0``), before the evaluation switches (steering, caps, stall recovery) change what is sent. A checkpoint with several
+plans (``planner_modes``) gets one per plan, with the share of steps it was sent, and the law of the plan nearest the
+oracle's yaw rate at each step (what a perfect score would pick). Run it as::
 
     refertrack-bench agree --policy-path checkpoints/refertrack_tiny_v5@fallback_stop=false --split STT --episodes 10
 
@@ -44,7 +45,7 @@ COLUMNS = (
     "measured_wz",
     "stalled",
 )
-PLAN_COLUMNS = ("plan_wz", "plan_sent")  # with several plans: (K,) each plan's command yaw rate, the one sent
+PLAN_COLUMNS = ("plan_wz", "plan_sent")  # (K,) each plan's own command yaw rate (K = 1 for one plan), the one sent
 YAW_LAW_MODE = "pursue"  # the oracle mode the yaw law is fitted on (the target in view, a free straight line)
 
 
@@ -134,8 +135,11 @@ def yaw_laws(cols: dict[str, np.ndarray], hfov_deg: float) -> dict:
             laws[f"plan {j}"] = yaw_law(plan_wz[:, j], measured, bearing) | {
                 "sent": float((cols["plan_sent"][m] == j).mean()) if m.any() else float("nan")
             }
-        nearest = np.abs(plan_wz - cols["oracle_wz"][m][:, None]).argmin(1)  # (N,)
-        laws["the plan nearest the oracle's"] = yaw_law(plan_wz[np.arange(len(nearest)), nearest], measured, bearing)
+        if plan_wz.shape[1] > 1:
+            nearest = np.abs(plan_wz - cols["oracle_wz"][m][:, None]).argmin(1)  # (N,)
+            laws["the plan nearest the oracle's"] = yaw_law(
+                plan_wz[np.arange(len(nearest)), nearest], measured, bearing
+            )
     return laws
 
 
@@ -151,15 +155,17 @@ def free_space_errors(pred_m: np.ndarray, label_m: np.ndarray) -> dict:
 
 
 def _plan_columns(policy) -> dict:
-    """The last step's ``PLAN_COLUMNS`` of env 0 when the policy has several plans, else none."""
+    """The last step's ``PLAN_COLUMNS`` of env 0: the planner's own commands, before the evaluation switches
+    (steering, caps, stall recovery) change the one sent. One plan: plan 0, always sent."""
     from lerobot_refertrack.policy.planner import first_command
 
-    out = policy.last_output
-    if "plans" not in out:
-        return {}
-    cfg = policy.config
-    commands = first_command(out["plans"][0], cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (K, 3)
-    sent = cfg.planner_send if cfg.planner_send >= 0 else int(out["plan_scores"][0].argmax())  # as _best sends
+    out, cfg = policy.last_output, policy.config
+    several = "plans" in out
+    plans = out["plans"][0] if several else out["waypoints"][:1]  # (K, M, 3); one plan: (1, M, 3)
+    commands = first_command(plans, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (K, 3)
+    sent = 0  # one plan, or plan planner_send, or the best-scored: as _best sends
+    if several:
+        sent = cfg.planner_send if cfg.planner_send >= 0 else int(out["plan_scores"][0].argmax())
     return {"plan_wz": commands[:, 2].tolist(), "plan_sent": sent}
 
 

@@ -112,7 +112,7 @@ def test_a_short_run_and_bad_config(tmp_path):
     out = agree.run(agree.AgreeConfig(f"{ckpt}@fallback_stop=false", "DT", episodes=1, image_size=64, max_steps=15))
     assert sum(r["steps"] for r in out["modes"]) == 15  # every step of the capped episode, in one row or another
     assert {r["mode"] for r in out["modes"]} <= {"pursue", "path", "hold", "backup", "unstick", "end_go", "end_hold"}
-    assert set(out["yaw_law"]) == {"policy", "oracle"}
+    assert set(out["yaw_law"]) == {"policy", "oracle", "plan 0"}  # plan 0: the planner's own command
     multi = write_tiny_checkpoint(tmp_path / "multi", num_slots=4, image_size=64, planner_modes=2)
     out = agree.run(agree.AgreeConfig(f"{multi}@fallback_stop=false", "DT", episodes=1, image_size=64, max_steps=15))
     assert set(out["yaw_law"]) == {"policy", "oracle", "plan 0", "plan 1", "the plan nearest the oracle's"}
@@ -139,4 +139,8 @@ def test_the_plan_recorded_as_sent_is_the_one_sent():
     assert cols["plan_sent"] == 1 and cols["plan_wz"] == pytest.approx([0.1 / cfg.dt, 0.2 / cfg.dt, 0.3 / cfg.dt])
     cfg.planner_send = 2
     assert agree._plan_columns(policy)["plan_sent"] == 2
-    assert agree._plan_columns(SimpleNamespace(config=cfg, last_output={})) == {}
+    one = {"waypoints": plans[:, 1]}  # one plan: (B, M, 3), always sent
+    assert agree._plan_columns(SimpleNamespace(config=cfg, last_output=one)) == {
+        "plan_wz": [pytest.approx(0.2 / cfg.dt)],
+        "plan_sent": 0,
+    }

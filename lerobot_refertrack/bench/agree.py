@@ -6,8 +6,8 @@ executed (as in DAgger), and its mode recorded (``pursue``: the target in view w
 round walls, furniture or people; ``backup``; ``unstick``: the base held by something; ...). The table has one row
 per (target in the catalog or not, mode): the share of those steps, the correlation of the policy's yaw rate with the
 oracle's, and of the oracle's with the target box's horizontal offset, and the mean absolute yaw-rate and forward
-speed gaps. Then, per episode outcome, the share of *stalled* steps (a forward command > 0.2 m/s, measured
-|vx| < 0.05 m/s). The free-space scans the checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor
+speed gaps, and the share of steps whose command the free-space steering changed. Then, per episode outcome, the
+share of *stalled* steps (a forward command > 0.2 m/s, measured |vx| < 0.05 m/s). The free-space scans the checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor
 scan (``@steer_free_space=floor``), also get their error against the simulator's label on these held-out frames,
 beside the floor of predicting each column's mean. The yaw law is also fitted to the planner's own command (``plan
 0``), before the evaluation switches (steering, caps, stall recovery) change what is sent. A checkpoint with several
@@ -44,6 +44,7 @@ COLUMNS = (
     "oracle_wz",
     "measured_wz",
     "stalled",
+    "steered",  # the free-space steering changed this step's command (steer_free_space)
 )
 PLAN_COLUMNS = ("plan_wz", "plan_sent")  # (K,) each plan's own command yaw rate (K = 1 for one plan), the one sent
 YAW_LAW_MODE = "pursue"  # the oracle mode the yaw law is fitted on (the target in view, a free straight line)
@@ -94,6 +95,7 @@ def summarize(steps: list[dict], outcomes: dict[int, bool], hfov_deg: float = 90
                     "corr_oracle_wz_box": _corr(ow, cols["box_dx"][m]) if shown else float("nan"),
                     "wz_gap": float(np.abs(pw - ow).mean()),
                     "vx_gap": float(np.abs(cols["policy_vx"][m] - cols["oracle_vx"][m]).mean()),
+                    "steered": float(cols["steered"][m].mean()),
                 }
             )
     stalled = []
@@ -235,6 +237,7 @@ def run(config: AgreeConfig) -> dict:
                         "oracle_wz": float(label[2]),
                         "measured_wz": float(measured[2]),
                         "stalled": bool(STALL.stalled(last_vx, measured[0])),
+                        "steered": method.steered(0),
                     }
                 )
                 last_vx = float(action[0, 0])
@@ -254,13 +257,13 @@ def run(config: AgreeConfig) -> dict:
 def format_tables(result: dict) -> str:
     lines = [
         "| target | oracle mode | share | steps | corr(policy wz, oracle wz) | corr(oracle wz, box offset) | "
-        "mean abs wz gap | mean abs vx gap |",
-        "|---|---|---|---|---|---|---|---|",
+        "mean abs wz gap | mean abs vx gap | steered |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["modes"]:
         lines.append(
             f"| {r['target']} | {r['mode']} | {r['share']:.2f} | {r['steps']} | {r['corr_wz']:.2f} | "
-            f"{r['corr_oracle_wz_box']:.2f} | {r['wz_gap']:.2f} | {r['vx_gap']:.2f} |"
+            f"{r['corr_oracle_wz_box']:.2f} | {r['wz_gap']:.2f} | {r['vx_gap']:.2f} | {r['steered']:.2f} |"
         )
     lines += ["", "| episodes | n | stalled steps |", "|---|---|---|"]
     lines += [f"| {r['episodes']} | {r['n']} | {r['stalled_share']:.2f} |" for r in result["stalled"]]

@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).parent.parent))
 from tiny_checkpoint import write_tiny_checkpoint  # noqa: E402
 
 
-def _step(episode, shown, mode, pwz, owz, dx=0.0, stalled=False, mwz=0.0):
+def _step(episode, shown, mode, pwz, owz, dx=0.0, stalled=False, mwz=0.0, steered=False):
     return dict(
         episode=episode,
         shown=shown,
@@ -24,6 +24,7 @@ def _step(episode, shown, mode, pwz, owz, dx=0.0, stalled=False, mwz=0.0):
         oracle_wz=owz,
         measured_wz=mwz,
         stalled=stalled,
+        steered=steered,
     )
 
 
@@ -35,13 +36,14 @@ def test_summarize_splits_by_sight_and_mode():
         steps.append(_step(0, True, "pursue", -2.0 * dx + 0.01 * rng.normal(), -2.0 * dx, dx))
     for _ in range(20):  # path out of view: the policy turns the other way, and is held on 10 of these steps
         w = rng.uniform(-1.5, 1.5)
-        steps.append(_step(1, False, "path", -w, w, stalled=len(steps) % 2 == 0))
+        steps.append(_step(1, False, "path", -w, w, stalled=len(steps) % 2 == 0, steered=len(steps) % 4 == 0))
     out = agree.summarize(steps, {0: True, 1: False})
     rows = {(r["target"], r["mode"]): r for r in out["modes"]}
     seen, hidden = rows[("in the catalog", "pursue")], rows[("not in the catalog", "path")]
     assert seen["share"] == 1.0 and seen["steps"] == 40 and seen["corr_wz"] > 0.99
     assert seen["corr_oracle_wz_box"] < -0.99
     assert hidden["corr_wz"] < -0.99 and np.isnan(hidden["corr_oracle_wz_box"]) and hidden["vx_gap"] == 0.5
+    assert seen["steered"] == 0.0 and hidden["steered"] == 0.25  # the share of steps the steering changed
     stalled = {r["episodes"]: r for r in out["stalled"]}
     assert stalled["succeeded"]["stalled_share"] == 0.0 and stalled["failed"]["stalled_share"] == 0.5
     assert "| not in the catalog | path | 1.00 | 20 |" in agree.format_tables(out)

@@ -7,9 +7,10 @@ round walls, furniture or people; ``backup``; ``unstick``: the base held by some
 per (target in the catalog or not, mode): the share of those steps, the correlation of the policy's yaw rate with the
 oracle's, and of the oracle's with the target box's horizontal offset, and the mean absolute yaw-rate and forward
 speed gaps, and the share of steps whose command the free-space steering changed. Then, per episode outcome, the
-share of *stalled* steps (a forward command > 0.2 m/s, measured |vx| < 0.05 m/s). The free-space scans the checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor
-scan (``@steer_free_space=floor``), also get their error against the simulator's label on these held-out frames,
-beside the floor of predicting each column's mean. The yaw law is also fitted to the planner's own command (``plan
+share of *stalled* steps (a forward command > 0.2 m/s, measured |vx| < 0.05 m/s). The free-space scans the
+checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor scan (``@steer_free_space=floor``), also
+get their error against the simulator's label on these held-out frames, beside the floor of predicting each
+column's mean. The yaw law is also fitted to the planner's own command (``plan
 0``), before the evaluation switches (steering, caps, stall recovery) change what is sent. A checkpoint with several
 plans (``planner_modes``) gets one per plan, with the share of steps it was sent, and the law of the plan nearest the
 oracle's yaw rate at each step (what a perfect score would pick). Run it as::

@@ -152,6 +152,11 @@ def _positive_weights(values: tuple[float, ...], n: int) -> tuple[float, ...] | 
     return weights if len(weights) == n and all(math.isfinite(v) and v > 0 for v in weights) else None
 
 
+def _int_at_least(value: object, low: int) -> bool:
+    """``value`` is an integer (not a bool) >= ``low``."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
 @PreTrainedConfig.register_subclass("refertrack")
 @dataclass
 class RefertrackConfig(PreTrainedConfig):
@@ -571,7 +576,7 @@ class RefertrackConfig(PreTrainedConfig):
         self.waypoint_axis_weights = weights
         if self.keyframe_weight < 0:
             raise ValueError(f"keyframe_weight must be >= 0 (0 = off), got {self.keyframe_weight}")
-        if isinstance(self.planner_modes, bool) or not isinstance(self.planner_modes, int) or self.planner_modes < 1:
+        if not _int_at_least(self.planner_modes, 1):
             raise ValueError(f"planner_modes must be an integer >= 1 (1 = one plan), got {self.planner_modes!r}")
         if not 0.0 <= self.planner_mode_eps < 1.0:
             raise ValueError(f"planner_mode_eps must be in [0, 1), got {self.planner_mode_eps}")
@@ -669,7 +674,7 @@ class RefertrackConfig(PreTrainedConfig):
                 f"command_horizon must be one of the waypoint steps >= 1 {[s for s in self.waypoint_steps if s >= 1]}, "
                 f"got {self.command_horizon}"
             )
-        if isinstance(self.planner_send, bool) or not isinstance(self.planner_send, int) or self.planner_send < -1:
+        if not _int_at_least(self.planner_send, -1):
             raise ValueError(
                 f"planner_send must be -1 (the best-scored plan) or a plan index >= 0, got {self.planner_send!r}"
             )

@@ -10,10 +10,10 @@ speed gaps, and the share of steps whose command the free-space steering changed
 share of *stalled* steps (a forward command > 0.2 m/s, measured |vx| < 0.05 m/s). The free-space scans the
 checkpoint reads, its head's (``aux_free_space_loss_weight``) and the floor scan (``@steer_free_space=floor``), also
 get their error against the simulator's label on these held-out frames, beside the floor of predicting each
-column's mean. The yaw law is also fitted to the planner's own command (``plan
-0``), before the evaluation switches (steering, caps, stall recovery) change what is sent. A checkpoint with several
-plans (``planner_modes``) gets one per plan, with the share of steps it was sent, and the law of the plan nearest the
-oracle's yaw rate at each step (what a perfect score would pick). Run it as::
+column's mean. The yaw law is also fitted to the planner's own command (``plan 0``), before the evaluation switches
+(steering, caps, stall recovery) change what is sent. A checkpoint with several plans (``planner_modes``) gets one
+per plan, with the share of steps it was sent, and the law of the plan nearest the oracle's yaw rate at each step
+(what a perfect score would pick). Run it as::
 
     refertrack-bench agree --policy-path checkpoints/refertrack_tiny_v5@fallback_stop=false --split STT --episodes 10
 
@@ -166,10 +166,7 @@ def _plan_columns(policy) -> dict:
     several = "plans" in out
     plans = out["plans"][0] if several else out["waypoints"][:1]  # (K, M, 3); one plan: (1, M, 3)
     commands = first_command(plans, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (K, 3)
-    sent = 0  # one plan, or plan planner_send, or the best-scored: as _best sends
-    if several:
-        sent = cfg.planner_send if cfg.planner_send >= 0 else int(out["plan_scores"][0].argmax())
-    return {"plan_wz": commands[:, 2].tolist(), "plan_sent": sent}
+    return {"plan_wz": commands[:, 2].tolist(), "plan_sent": int(out["plan_sent"][0]) if several else 0}
 
 
 def run(config: AgreeConfig) -> dict:

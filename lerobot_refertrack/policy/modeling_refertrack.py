@@ -478,12 +478,16 @@ class RefertrackPolicy(PreTrainedPolicy):
         rest = self.planner_alt(h_act).view(first.shape[0], -1, *first.shape[2:])  # (B, K-1, M, 3)
         return torch.cat([first, rest], dim=1), self.planner_score(h_act.float())  # (B, K, M, 3), (B, K)
 
-    def _best(self, plans: torch.Tensor, scores: torch.Tensor | None) -> torch.Tensor:
-        """(B, K, M, 3), (B, K) or None -> (B, M, 3) the waypoints sent: the best-scored plan (the only one), or
-        plan ``planner_send`` when that is set."""
+    def _sent_plan(self, plans: torch.Tensor, scores: torch.Tensor | None) -> torch.Tensor:
+        """(B, K, M, 3), (B, K) or None -> (B,) the index of the plan sent: the best-scored (0, the only one, without
+        scores), or plan ``planner_send`` when that is set."""
         if scores is None or self.config.planner_send >= 0:
-            return plans[:, max(self.config.planner_send, 0)]
-        return pick_plan(plans, scores)
+            return torch.full(plans.shape[:1], max(self.config.planner_send, 0), device=plans.device)
+        return scores.argmax(-1)
+
+    def _best(self, plans: torch.Tensor, scores: torch.Tensor | None) -> torch.Tensor:
+        """(B, K, M, 3), (B, K) or None -> (B, M, 3) the waypoints sent (``_sent_plan``)."""
+        return pick_plan(plans, self._sent_plan(plans, scores))
 
     def _free_space(self, fmap: torch.Tensor | None) -> torch.Tensor | None:
         """(B, C, g, g) the current frame's map -> (B, F) predicted free space in [0, 1] of the range; None if off."""
@@ -1016,7 +1020,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             slot = torch.full((b,), k, dtype=torch.long, device=dev)
             box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
             box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
-        waypoints = self._best(plans, scores)  # (B, M, 3)
+        sent_plan = self._sent_plan(plans, scores)  # (B,)
+        waypoints = pick_plan(plans, sent_plan)  # (B, M, 3)
         stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
         # the ablation "TVBI from ground-truth boxes": the FIFO gets the target's true box, not the referred row
         fifo_box = true_box if cfg.tvbi_boxes == "ground_truth" else box  # (B, 4), zeros for not seen / <NO_EXIST>
@@ -1026,8 +1031,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
-        if scores is not None:  # planner_modes > 1: every plan and its score
-            self.last_output.update(plans=plans, plan_scores=scores)
+        if scores is not None:  # planner_modes > 1: every plan, its score and the one sent
+            self.last_output.update(plans=plans, plan_scores=scores, plan_sent=sent_plan)
         if gate_cos is not None:
             self.last_output["gate_cos"] = gate_cos  # (B,) NaN: no referral or no template yet
         if free is not None:

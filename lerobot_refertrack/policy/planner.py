@@ -139,7 +139,6 @@ def winner_take_all(errors: torch.Tensor, eps: float) -> tuple[torch.Tensor, tor
     return won * (1.0 - eps) + (1.0 - won) * (eps / (k - 1)), winner
 
 
-def pick_plan(plans: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
-    """(B, K, M, 3) plans, (B, K) scores -> (B, M, 3) the best-scored plan of each row."""
-    best = scores.argmax(-1)  # (B,)
-    return plans[torch.arange(plans.shape[0], device=plans.device), best]
+def pick_plan(plans: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """(B, K, M, 3) plans, (B,) plan index per row -> (B, M, 3) that plan of each row."""
+    return plans[torch.arange(plans.shape[0], device=plans.device), index]

@@ -127,22 +127,32 @@ def test_a_short_run_and_bad_config(tmp_path):
 
 
 def test_the_plan_recorded_as_sent_is_the_one_sent():
-    from types import SimpleNamespace
-
     import torch
+    from refertrack_testlib import episode, stream_obs, tiny_config
 
-    from lerobot_refertrack.policy import RefertrackConfig
+    from lerobot_refertrack.policy import RefertrackPolicy
+    from lerobot_refertrack.policy.planner import first_command
 
-    cfg = RefertrackConfig(preset="tiny", planner_modes=3, num_waypoints=8)
-    plans = torch.zeros(1, 3, 8, 3)
-    plans[0, :, 0, 2] = torch.tensor([0.1, 0.2, 0.3])  # the first waypoint's heading: wz = heading / dt
-    policy = SimpleNamespace(config=cfg, last_output={"plans": plans, "plan_scores": torch.tensor([[0.0, 3.0, 1.0]])})
-    cols = agree._plan_columns(policy)
-    assert cols["plan_sent"] == 1 and cols["plan_wz"] == pytest.approx([0.1 / cfg.dt, 0.2 / cfg.dt, 0.3 / cfg.dt])
+    torch.manual_seed(0)
+    policy = RefertrackPolicy(tiny_config(planner_modes=3)).eval()
+    ep = episode(0, 2, 2, 4)  # two envs, as stream_obs's two instructions; env 0 is recorded
+
+    def columns() -> dict:
+        policy.reset()
+        with torch.no_grad():
+            policy.select_action(stream_obs(ep, 0))
+        return agree._plan_columns(policy)
+
+    cfg, cols = policy.config, columns()
+    out = policy.last_output
+    commands = first_command(out["plans"][0], cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (K, 3)
+    assert cols["plan_sent"] == int(out["plan_scores"][0].argmax())
+    assert cols["plan_wz"] == pytest.approx(commands[:, 2].tolist())
     cfg.planner_send = 2
-    assert agree._plan_columns(policy)["plan_sent"] == 2
-    one = {"waypoints": plans[:, 1]}  # one plan: (B, M, 3), always sent
-    assert agree._plan_columns(SimpleNamespace(config=cfg, last_output=one)) == {
-        "plan_wz": [pytest.approx(0.2 / cfg.dt)],
-        "plan_sent": 0,
-    }
+    assert columns()["plan_sent"] == 2
+    single = RefertrackPolicy(tiny_config()).eval()  # one plan: plan 0, always sent, its own command
+    single.reset()
+    with torch.no_grad():
+        single.select_action(stream_obs(ep, 0))
+    wz = first_command(single.last_output["waypoints"][0], cfg.dt, cfg.waypoint_steps, cfg.command_horizon)[2]
+    assert agree._plan_columns(single) == {"plan_wz": [pytest.approx(float(wz))], "plan_sent": 0}

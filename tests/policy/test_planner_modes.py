@@ -26,7 +26,7 @@ def test_the_nearest_plan_wins_and_the_others_share_eps():
 def test_the_best_scored_plan_is_picked():
     plans = torch.arange(2 * 3 * M * 3, dtype=torch.float32).view(2, 3, M, 3)
     scores = torch.tensor([[0.0, 2.0, 1.0], [5.0, -1.0, 0.0]])
-    picked = pick_plan(plans, scores)
+    picked = pick_plan(plans, scores.argmax(-1))
     assert torch.equal(picked[0], plans[0, 1]) and torch.equal(picked[1], plans[1, 0])
 
 
@@ -94,9 +94,11 @@ def test_streaming_sends_the_best_scored_plan():
     assert not torch.allclose(sent, first)
     assert multi.last_output["plans"].shape == (2, 3, M, 3) and multi.last_output["plan_scores"].shape == (2, 3)
     assert torch.equal(sent, multi.last_output["plans"][:, 2])
+    assert multi.last_output["plan_sent"].tolist() == [2, 2]
     assert "plans" not in single.last_output  # one plan: nothing more to show
     multi.config.planner_send = 1  # the probe: plan 1 whatever the scores
     assert torch.equal(_streamed(multi, ep), multi.last_output["plans"][:, 1])
+    assert multi.last_output["plan_sent"].tolist() == [1, 1]
 
 
 def test_a_one_plan_checkpoint_loads_into_plan_zero():

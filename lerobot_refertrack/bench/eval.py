@@ -70,6 +70,8 @@ EVAL_SWITCHES = {
     "refer_gate_min_cos": float,  # > 0: the appearance gate (policy/appearance_gate.py), with its template steps
     "refer_gate_template_steps": int,
     "refer_gate_keep_track": _bool,
+    "refer_reid_weight": float,  # > 0: rows that look like the first referrals gain logits (re-identification)
+    "refer_reid_center": float,
     "refer_switch_delay_steps": int,  # > 0: no change of track for this many steps after the last one vanished
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields

@@ -15,6 +15,11 @@ with the policy's features instead of a separate re-ID network. It cannot tell a
 distractors), and it declines the target when its appearance changes beyond ``min_cos`` (pose, distance, partial
 occlusion). With ``keep`` (``refer_gate_keep_track``) a referral to the tracker id the policy referred to last passes
 whatever its cosine: only a change of track is checked, as a tracker re-identifies only the tracks it lost.
+
+The same template serves the re-identification bonus (``refer_reid_weight``, ``row_cosines``): every catalog row's
+refer logit gains in proportion to its cosine with the template, so a target back in the catalog can win the referral
+back from the distractor followed meanwhile, where the gate can only decline. With ``min_cos`` 0 the gate keeps the
+template and declines nothing.
 """
 
 from __future__ import annotations
@@ -27,8 +32,8 @@ class AppearanceGate:
     """Per-env appearance templates of B running episodes (a new gate for new episodes)."""
 
     def __init__(self, min_cos: float, template_steps: int, batch_size: int) -> None:
-        if not 0 < min_cos < 1:  # NaN too
-            raise ValueError(f"the appearance gate's min_cos must be in (0, 1), got {min_cos}")
+        if not 0 <= min_cos < 1:  # NaN too
+            raise ValueError(f"the appearance gate's min_cos must be in [0, 1) (0: declines nothing), got {min_cos}")
         if template_steps < 1:
             raise ValueError(f"the appearance gate's template_steps must be >= 1, got {template_steps}")
         self.min_cos, self.template_steps, self.batch_size = min_cos, template_steps, batch_size
@@ -58,7 +63,22 @@ class AppearanceGate:
         building = referred & ~ready
         self.template = self.template + v * building.unsqueeze(-1).to(v.dtype)
         self.count = (count + building.long()).cpu()
-        declined = referred & ready & (cos < self.min_cos)
+        declined = referred & ready & (cos < self.min_cos) & (self.min_cos > 0)
         if keep is not None:
             declined = declined & ~keep.to(slot.device)
         return torch.where(declined, torch.full_like(slot, k), slot), cos
+
+    def row_cosines(self, roi: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """roi (B, K, D) the rows' RoI tokens, valid (B, K) -> (B, K) each valid row's cosine to its env's template;
+        NaN for padding rows and for envs whose template is not complete yet."""
+        b, k, d = roi.shape
+        if b != self.batch_size or valid.shape != (b, k):
+            raise ValueError(
+                f"the appearance gate holds {self.batch_size} envs, got RoI tokens {tuple(roi.shape)}, "
+                f"valid {tuple(valid.shape)}"
+            )
+        if self.template is None:
+            return roi.new_full((b, k), float("nan"))
+        cos = (F.normalize(roi.float(), dim=-1) * F.normalize(self.template, dim=-1)[:, None]).sum(-1)  # (B, K)
+        ready = (self.count.to(roi.device) >= self.template_steps)[:, None]  # (B, 1)
+        return torch.where(ready & (valid > 0), cos, torch.full_like(cos, float("nan")))

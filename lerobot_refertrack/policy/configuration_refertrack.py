@@ -290,6 +290,13 @@ class RefertrackConfig(PreTrainedConfig):
     # and with this, a referral to the tracker id referred to last (observation.catalog.track_id) passes the gate
     # whatever its cosine: only a change of track is checked
     refer_gate_keep_track: bool = False
+    # logits per unit of cosine (ours; evaluation and deployment only, policy/appearance_gate.py): once the appearance
+    # template of the episode's first refer_gate_template_steps referrals is complete, each valid catalog row's refer
+    # logit gains refer_reid_weight * (its RoI token's cosine to the template - refer_reid_center), so a target back in
+    # the catalog can win the referral back from a distractor (re-identification; the gate above only declines).
+    # Needs catalog_appearance 'roi'. 0 = off (the paper's argmax).
+    refer_reid_weight: float = 0.0
+    refer_reid_center: float = 0.7
     # steps (ours; evaluation and deployment only): while the tracker id referred to last has been out of the catalog
     # for at most this many steps, a referral to another id becomes <NO_EXIST>: the person may be behind someone
     # crossing and come back under its id (ByteTrack keeps lost tracks). Needs observation.catalog.track_id. 0 = off.
@@ -700,6 +707,15 @@ class RefertrackConfig(PreTrainedConfig):
                     "refer_gate_min_cos > 0 reads the referred rows' RoI tokens: it needs catalog_appearance='roi' "
                     f"and use_refer_cot=True, got {self.catalog_appearance!r} and {self.use_refer_cot}"
                 )
+        if not (self.refer_reid_weight >= 0 and math.isfinite(self.refer_reid_weight)):  # NaN too
+            raise ValueError(f"refer_reid_weight must be finite logits >= 0 (0 = off), got {self.refer_reid_weight}")
+        if not -1 <= self.refer_reid_center <= 1:  # NaN too
+            raise ValueError(f"refer_reid_center must be a cosine in [-1, 1], got {self.refer_reid_center}")
+        if self.refer_reid_weight > 0 and (self.catalog_appearance != "roi" or not self.use_refer_cot):
+            raise ValueError(
+                "refer_reid_weight > 0 reads the catalog rows' RoI tokens: it needs catalog_appearance='roi' and "
+                f"use_refer_cot=True, got {self.catalog_appearance!r} and {self.use_refer_cot}"
+            )
         if self.refer_gate_keep_track and self.refer_gate_min_cos == 0:
             raise ValueError("refer_gate_keep_track=True changes the appearance gate: it needs refer_gate_min_cos > 0")
         if self.refer_switch_delay_steps < 0:

@@ -961,6 +961,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         track_ids = batch.get(schema.CATALOG_TRACK_ID_KEY)  # (B, K) tracker ids, -1 for padding; None: no tracker
         track_ids = None if track_ids is None else track_ids.to(dev).long().view(b, -1)
         gate_cos = None  # (B,) the appearance gate's cosines (refer_gate_min_cos)
+        reid_cos = None  # (B, K) every row's cosine to the template (refer_reid_weight)
         true_box = None  # (B, 4) the env's target row, read once for tvbi_boxes and refer_from 'ground_truth'
         if cfg.needs_target_box:
             why = "tvbi_boxes='ground_truth'" if cfg.tvbi_boxes == "ground_truth" else "refer_from='ground_truth'"
@@ -997,7 +998,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         if cfg.use_refer_cot:
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
-            logits = self._track_bonus(logits, track_ids, valid)
+            logits, reid_cos = self._reid_bonus(self._track_bonus(logits, track_ids, valid), roi, valid)
             if cfg.refer_from == "ground_truth":
                 slot = self._true_slot(true_box, cat, valid)
             else:
@@ -1035,6 +1036,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_output.update(plans=plans, plan_scores=scores, plan_sent=sent_plan)
         if gate_cos is not None:
             self.last_output["gate_cos"] = gate_cos  # (B,) NaN: no referral or no template yet
+        if reid_cos is not None:
+            self.last_output["reid_cos"] = reid_cos  # (B, K) NaN: padding or no template yet
         if free is not None:
             self.last_output["free_space_m"] = free * cfg.free_space_range_m  # (B, F) metres
         if track_ids is not None:  # the tracker id of the chosen person, -1 for <NO_EXIST>
@@ -1077,18 +1080,36 @@ class RefertrackPolicy(PreTrainedPolicy):
         """(B,) referred slots -> the same with the referrals the appearance gate declines set to <NO_EXIST>, and
         the (B,) cosines to the templates (``refer_gate_min_cos``; unchanged and None when it is 0)."""
         cfg = self.config
-        if cfg.refer_gate_min_cos == 0:
+        if cfg.refer_gate_min_cos == 0 and cfg.refer_reid_weight == 0:
             return slot, None
-        args = (cfg.refer_gate_min_cos, cfg.refer_gate_template_steps, slot.shape[0])
-        if self.gate is None or (self.gate.min_cos, self.gate.template_steps, self.gate.batch_size) != args:
-            self.gate = AppearanceGate(*args)
         keep = None  # (B,) the referral continues the last referred track (refer_gate_keep_track)
         if cfg.refer_gate_keep_track:
             _need_track_ids(track_ids, "refer_gate_keep_track=True")
         if cfg.refer_gate_keep_track and self.last_track_id is not None:
             last = self.last_track_id.to(slot.device)
             keep = (self._track_id_of(slot, track_ids) == last) & (last >= 0)  # (B,)
-        return self.gate(slot, roi, keep)
+        return self._gate(slot.shape[0])(slot, roi, keep)
+
+    def _gate(self, b: int) -> AppearanceGate:
+        """The running episodes' appearance templates, made anew when the gate's fields or the batch size change."""
+        cfg = self.config
+        args = (cfg.refer_gate_min_cos, cfg.refer_gate_template_steps, b)
+        if self.gate is None or (self.gate.min_cos, self.gate.template_steps, self.gate.batch_size) != args:
+            self.gate = AppearanceGate(*args)
+        return self.gate
+
+    def _reid_bonus(
+        self, logits: torch.Tensor, roi: torch.Tensor | None, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, K+1) refer logits plus ``refer_reid_weight`` * (cosine to the template - ``refer_reid_center``) on
+        each valid row whose env's template is complete, and the (B, K) cosines (unchanged and None when the weight
+        is 0)."""
+        cfg = self.config
+        if cfg.refer_reid_weight == 0:
+            return logits, None
+        cos = self._gate(logits.shape[0]).row_cosines(roi, valid)  # (B, K), NaN: padding or no template yet
+        bonus = torch.nan_to_num(cfg.refer_reid_weight * (cos - cfg.refer_reid_center), nan=0.0)
+        return logits + torch.cat([bonus, bonus.new_zeros(bonus.shape[0], 1)], dim=1).to(logits.dtype), cos
 
     def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(B,) the valid catalog row equal to the ground-truth target box ``true`` (B, 4), K (<NO_EXIST>) when that

@@ -1,7 +1,8 @@
 """The referral checks of evaluation and deployment. refer_gate_min_cos: the appearance gate keeps the mean RoI
 direction of an episode's first referrals and declines a later referral that does not look like it; <NO_EXIST>, the
-first referrals and (refer_gate_keep_track) the continuing track pass; templates are per env. refer_switch_delay_steps:
-no change of track while the last referred one is briefly gone. Bad values named."""
+first referrals and (refer_gate_keep_track) the continuing track pass; templates are per env. refer_reid_weight: the
+same template lifts the logits of the rows that look like it. refer_switch_delay_steps: no change of track while the
+last referred one is briefly gone. Bad values named."""
 
 import math
 
@@ -56,11 +57,24 @@ def test_keep_passes_an_unlike_referral():
 
 @pytest.mark.parametrize(
     ("min_cos", "steps", "match"),
-    [(0.0, 5, "min_cos"), (1.0, 5, "min_cos"), (float("nan"), 5, "min_cos"), (0.5, 0, "template_steps")],
+    [(-0.1, 5, "min_cos"), (1.0, 5, "min_cos"), (float("nan"), 5, "min_cos"), (0.5, 0, "template_steps")],
 )
 def test_bad_gate_values_are_named(min_cos, steps, match):
     with pytest.raises(ValueError, match=match):
         AppearanceGate(min_cos, steps, 1)
+
+
+def test_row_cosines_wait_for_the_template_and_skip_padding():
+    gate = AppearanceGate(min_cos=0.0, template_steps=2, batch_size=1)  # 0: a template, no declines
+    roi, valid = _roi(A, 0.6 * A + 0.8 * B_, C), torch.tensor([[1.0, 1.0, 0.0]])
+    assert torch.isnan(gate.row_cosines(roi, valid)).all()  # no template yet
+    gate(torch.tensor([0]), roi)
+    assert torch.isnan(gate.row_cosines(roi, valid)).all()  # one referral of two
+    gate(torch.tensor([0]), roi)
+    cos = gate.row_cosines(roi, valid)[0]
+    assert cos[:2].tolist() == pytest.approx([1.0, 0.6]) and math.isnan(cos[2].item())
+    slot, c = gate(torch.tensor([1]), _roi(A, C, B_))  # orthogonal to the template, and not declined at min_cos 0
+    assert slot.tolist() == [1] and c.item() == pytest.approx(0.0)
 
 
 def test_a_batch_of_another_size_is_refused():
@@ -76,6 +90,10 @@ def test_a_batch_of_another_size_is_refused():
         (dict(refer_gate_min_cos=0.5, catalog_appearance="none"), "catalog_appearance='roi'"),
         (dict(refer_gate_template_steps=0), "refer_gate_template_steps must be >= 1"),
         (dict(refer_gate_keep_track=True), "needs refer_gate_min_cos > 0"),
+        (dict(refer_reid_weight=-1.0), "refer_reid_weight must be finite"),
+        (dict(refer_reid_weight=float("nan")), "refer_reid_weight must be finite"),
+        (dict(refer_reid_center=1.5), "refer_reid_center must be a cosine"),
+        (dict(refer_reid_weight=5.0, catalog_appearance="none"), "refer_reid_weight > 0 reads"),
     ],
 )
 def test_bad_config_values_are_named(overrides, match):
@@ -143,6 +161,35 @@ def test_keep_track_declines_only_a_change_of_track():
     assert declined > 0 and kept > 0  # both cases happened
 
 
+def test_reid_bonus_moves_the_referral_to_the_row_like_the_first_referrals(monkeypatch):
+    """Fixed refer logits favouring row 0 by 1 logit over the others: the template is the first referral (row 0);
+    later the argmax is that of the logits plus weight * (row cosine - centre), which moves some referrals away
+    from row 0 (random frames: the rows' cosines differ)."""
+    weight, centre = 50.0, 0.5
+    raw = torch.tensor([1.0, 0.0, 0.0, 0.0, -1.0]).expand(B, -1)  # (B, K+1): rows 0..3, <NO_EXIST>
+    monkeypatch.setattr(RefertrackPolicy, "_refer_logits", lambda self, q, h, v: raw.clone())
+    torch.manual_seed(0)
+    reid = dict(refer_reid_weight=weight, refer_reid_center=centre, refer_gate_template_steps=1)
+    cfg = tiny_config(num_slots=NUM_SLOTS, history_len=4, **reid)
+    policy = RefertrackPolicy(cfg).eval()
+    policy.reset()
+    ep, moved = episode(0, STEPS, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0
+    for t in range(STEPS):
+        policy.select_action(_obs(ep, t))
+        out = policy.last_output
+        cos = out["reid_cos"]  # (B, K)
+        if t == 0:
+            assert torch.isnan(cos).all() and out["slot"].tolist() == [0] * B  # the template: row 0
+            continue
+        assert not torch.isnan(cos).any()
+        expected = raw.clone()
+        expected[:, :NUM_SLOTS] += weight * (cos - centre)
+        assert torch.allclose(out["refer_logits"], expected)
+        assert torch.equal(out["slot"], expected.argmax(-1))
+        moved += int((out["slot"] != 0).sum())
+    assert moved > 0
+
+
 def test_keep_track_without_tracker_ids_is_refused():
     policy = RefertrackPolicy(
         tiny_config(num_slots=NUM_SLOTS, history_len=4, refer_gate_min_cos=MIN_COS, refer_gate_keep_track=True)
@@ -154,8 +201,17 @@ def test_keep_track_without_tracker_ids_is_refused():
 def test_the_gate_is_an_evaluation_switch():
     from lerobot_refertrack.bench.eval import split_switches
 
-    _, switches = split_switches("g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3@refer_gate_keep_track=true")
-    assert switches == {"refer_gate_min_cos": 0.7, "refer_gate_template_steps": 3, "refer_gate_keep_track": True}
+    _, switches = split_switches(
+        "g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3@refer_gate_keep_track=true"
+        "@refer_reid_weight=10@refer_reid_center=0.6"
+    )
+    assert switches == {
+        "refer_gate_min_cos": 0.7,
+        "refer_gate_template_steps": 3,
+        "refer_gate_keep_track": True,
+        "refer_reid_weight": 10.0,
+        "refer_reid_center": 0.6,
+    }
     cfg = tiny_config()
     for key, value in switches.items():
         setattr(cfg, key, value)

@@ -1078,7 +1078,8 @@ class RefertrackPolicy(PreTrainedPolicy):
         self, slot: torch.Tensor, roi: torch.Tensor | None, track_ids: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B,) referred slots -> the same with the referrals the appearance gate declines set to <NO_EXIST>, and
-        the (B,) cosines to the templates (``refer_gate_min_cos``; unchanged and None when it is 0)."""
+        the (B,) cosines to the templates (``refer_gate_min_cos``; unchanged and None when it and
+        ``refer_reid_weight``, which needs the same templates, are 0)."""
         cfg = self.config
         if cfg.refer_gate_min_cos == 0 and cfg.refer_reid_weight == 0:
             return slot, None

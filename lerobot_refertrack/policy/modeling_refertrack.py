@@ -1110,7 +1110,12 @@ class RefertrackPolicy(PreTrainedPolicy):
             return logits, None
         cos = self._gate(logits.shape[0]).row_cosines(roi, valid)  # (B, K), NaN: padding or no template yet
         bonus = torch.nan_to_num(cfg.refer_reid_weight * (cos - cfg.refer_reid_center), nan=0.0)
-        return logits + torch.cat([bonus, bonus.new_zeros(bonus.shape[0], 1)], dim=1).to(logits.dtype), cos
+        return self._add_to_rows(logits, bonus), cos
+
+    @staticmethod
+    def _add_to_rows(logits: torch.Tensor, per_row: torch.Tensor) -> torch.Tensor:
+        """(B, K+1) refer logits plus (B, K) values on the catalog rows; <NO_EXIST> (the last column) unchanged."""
+        return logits + torch.cat([per_row, per_row.new_zeros(per_row.shape[0], 1)], dim=1).to(logits.dtype)
 
     def _true_slot(self, true: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(B,) the valid catalog row equal to the ground-truth target box ``true`` (B, 4), K (<NO_EXIST>) when that
@@ -1127,4 +1132,4 @@ class RefertrackPolicy(PreTrainedPolicy):
             return logits
         last = self.last_track_id.to(logits.device)[:, None]  # (B, 1)
         same = (track_ids == last) & (last >= 0) & (valid > 0)  # (B, K)
-        return logits + bonus * torch.cat([same, same.new_zeros(same.shape[0], 1)], dim=1).to(logits.dtype)
+        return self._add_to_rows(logits, bonus * same.to(logits.dtype))

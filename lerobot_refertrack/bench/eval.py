@@ -72,6 +72,12 @@ EVAL_SWITCHES = {
     "refer_gate_keep_track": _bool,
     "refer_reid_weight": float,  # > 0: rows that look like the first referrals gain logits (re-identification)
     "refer_reid_center": float,
+    "refer_motion_weight": float,  # > 0: rows where the referred box is predicted to be gain logits (motion_prior.py)
+    "refer_motion_center": float,
+    "refer_motion_sigma": float,
+    "refer_motion_sigma_growth": float,
+    "refer_motion_smoothing": float,
+    "refer_motion_max_gap": int,
     "refer_switch_delay_steps": int,  # > 0: no change of track for this many steps after the last one vanished
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields

@@ -297,6 +297,19 @@ class RefertrackConfig(PreTrainedConfig):
     # Needs catalog_appearance 'roi'. 0 = off (the paper's argmax).
     refer_reid_weight: float = 0.0
     refer_reid_center: float = 0.7
+    # logits (ours; evaluation and deployment only, policy/motion_prior.py): while a constant-velocity model of the
+    # referred box predicts where it is (up to refer_motion_max_gap steps after the last referral), each valid catalog
+    # row's refer logit gains refer_motion_weight * (score - refer_motion_center), score = exp(-d^2 / (2 sigma^2)) of
+    # its distance d (centre and height, in box heights) to the prediction, so a referral follows the referred
+    # person's motion through a crossing and a row far from it loses to <NO_EXIST>. sigma = refer_motion_sigma +
+    # refer_motion_sigma_growth per step without a referral; the velocity is smoothed by refer_motion_smoothing per
+    # referral. 0 = off (the paper's argmax).
+    refer_motion_weight: float = 0.0
+    refer_motion_center: float = 0.0
+    refer_motion_sigma: float = 0.5
+    refer_motion_sigma_growth: float = 0.0
+    refer_motion_smoothing: float = 0.5
+    refer_motion_max_gap: int = 10
     # steps (ours; evaluation and deployment only): while the tracker id referred to last has been out of the catalog
     # for at most this many steps, a referral to another id becomes <NO_EXIST>: the person may be behind someone
     # crossing and come back under its id (ByteTrack keeps lost tracks). Needs observation.catalog.track_id. 0 = off.
@@ -716,6 +729,27 @@ class RefertrackConfig(PreTrainedConfig):
                 "refer_reid_weight > 0 reads the catalog rows' RoI tokens: it needs catalog_appearance='roi' and "
                 f"use_refer_cot=True, got {self.catalog_appearance!r} and {self.use_refer_cot}"
             )
+        if not (self.refer_motion_weight >= 0 and math.isfinite(self.refer_motion_weight)):  # NaN too
+            raise ValueError(
+                f"refer_motion_weight must be finite logits >= 0 (0 = off), got {self.refer_motion_weight}"
+            )
+        if not (self.refer_motion_sigma > 0 and math.isfinite(self.refer_motion_sigma)):  # NaN too
+            raise ValueError(
+                f"refer_motion_sigma must be a finite box-height fraction > 0, got {self.refer_motion_sigma}"
+            )
+        if not 0 <= self.refer_motion_center <= 1:  # NaN too
+            raise ValueError(f"refer_motion_center must be a score in [0, 1], got {self.refer_motion_center}")
+        if not (self.refer_motion_sigma_growth >= 0 and math.isfinite(self.refer_motion_sigma_growth)):  # NaN too
+            raise ValueError(
+                "refer_motion_sigma_growth must be finite box heights per step >= 0, "
+                f"got {self.refer_motion_sigma_growth}"
+            )
+        if not 0 < self.refer_motion_smoothing <= 1:  # NaN too
+            raise ValueError(f"refer_motion_smoothing must be in (0, 1], got {self.refer_motion_smoothing}")
+        if self.refer_motion_max_gap < 1:
+            raise ValueError(f"refer_motion_max_gap must be >= 1 step, got {self.refer_motion_max_gap}")
+        if self.refer_motion_weight > 0 and not self.use_refer_cot:
+            raise ValueError("refer_motion_weight > 0 moves the referral: it needs use_refer_cot=True")
         if self.refer_gate_keep_track and self.refer_gate_min_cos == 0:
             raise ValueError("refer_gate_keep_track=True changes the appearance gate: it needs refer_gate_min_cos > 0")
         if self.refer_switch_delay_steps < 0:

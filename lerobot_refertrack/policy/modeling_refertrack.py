@@ -35,6 +35,7 @@ from lerobot_refertrack.policy.configuration_refertrack import RefertrackConfig
 from lerobot_refertrack.policy.feature_cache import CACHED_COARSE_KEY, CACHED_FINE_KEY
 from lerobot_refertrack.policy.free_space import FreeSpaceHead, free_space_loss
 from lerobot_refertrack.policy.memory import StreamMemory, pad_with_earliest_box
+from lerobot_refertrack.policy.motion_prior import MotionPrior
 from lerobot_refertrack.policy.planner import (
     PlannerHead,
     first_command,
@@ -265,6 +266,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.floor: FloorScan | None = None  # the running episodes' floor-colour votes (steer_free_space "floor")
         self.gate: AppearanceGate | None = None  # the running episodes' appearance templates (refer_gate_min_cos)
         self.lost_steps: torch.Tensor | None = None  # (B,) steps the last referred track id has been out of the catalog
+        self.motion: MotionPrior | None = None  # the running episodes' referred-box motion (refer_motion_weight)
 
     # ------------------------------------------------------------------ precision, saving, loading
     def _autocast(self, device: torch.device):
@@ -337,6 +339,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         self.floor = None  # fresh floor-colour votes at the next select_action (steer_free_space 'floor')
         self.gate = None  # fresh appearance templates at the next step (refer_gate_min_cos)
         self.lost_steps = None
+        self.motion = None  # fresh referred-box motion at the next step (refer_motion_weight)
 
     # ------------------------------------------------------------------ pieces
     def _embed_tokens(self, ids: torch.Tensor) -> torch.Tensor:
@@ -962,6 +965,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         track_ids = None if track_ids is None else track_ids.to(dev).long().view(b, -1)
         gate_cos = None  # (B,) the appearance gate's cosines (refer_gate_min_cos)
         reid_cos = None  # (B, K) every row's cosine to the template (refer_reid_weight)
+        motion = None  # (B, K) every row's nearness to the referred box's predicted place (refer_motion_weight)
         true_box = None  # (B, 4) the env's target row, read once for tvbi_boxes and refer_from 'ground_truth'
         if cfg.needs_target_box:
             why = "tvbi_boxes='ground_truth'" if cfg.tvbi_boxes == "ground_truth" else "refer_from='ground_truth'"
@@ -999,12 +1003,15 @@ class RefertrackPolicy(PreTrainedPolicy):
             hidden, past = self._llm(embeds, mask, positions, use_cache=cfg.use_kv_cache)  # pass 1: prefill
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits, reid_cos = self._reid_bonus(self._track_bonus(logits, track_ids, valid), roi, valid)
+            logits, motion = self._motion_bonus(logits, cat, valid)
             if cfg.refer_from == "ground_truth":
                 slot = self._true_slot(true_box, cat, valid)
             else:
                 slot, gate_cos = self._appearance_gate(logits.argmax(-1), roi, track_ids)
                 slot = self._switch_delay(slot, track_ids, valid)
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
+            if self.motion is not None:
+                self.motion.update(slot < k, box)
             answer = self._answer(slot, box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
             if cfg.use_kv_cache:  # pass 2: only the 3 new tokens on the cached prefix
@@ -1038,6 +1045,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_output["gate_cos"] = gate_cos  # (B,) NaN: no referral or no template yet
         if reid_cos is not None:
             self.last_output["reid_cos"] = reid_cos  # (B, K) NaN: padding or no template yet
+        if motion is not None:
+            self.last_output["motion_score"] = motion  # (B, K) in [0, 1], NaN: padding or no live prediction
         if free is not None:
             self.last_output["free_space_m"] = free * cfg.free_space_range_m  # (B, F) metres
         if track_ids is not None:  # the tracker id of the chosen person, -1 for <NO_EXIST>
@@ -1111,6 +1120,23 @@ class RefertrackPolicy(PreTrainedPolicy):
         cos = self._gate(logits.shape[0]).row_cosines(roi, valid)  # (B, K), NaN: padding or no template yet
         bonus = torch.nan_to_num(cfg.refer_reid_weight * (cos - cfg.refer_reid_center), nan=0.0)
         return self._add_to_rows(logits, bonus), cos
+
+    def _motion_bonus(
+        self, logits: torch.Tensor, cat: torch.Tensor, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, K+1) refer logits plus ``refer_motion_weight`` * (each valid row's motion score minus
+        ``refer_motion_center``) while its env's prediction of the referred box is live, and the (B, K) scores
+        (unchanged and None when the weight is 0)."""
+        cfg = self.config
+        if cfg.refer_motion_weight == 0:
+            return logits, None
+        b = logits.shape[0]
+        if self.motion is None or self.motion.batch_size != b:
+            args = (cfg.refer_motion_sigma, cfg.refer_motion_smoothing, cfg.refer_motion_max_gap, b)
+            self.motion = MotionPrior(*args, sigma_growth=cfg.refer_motion_sigma_growth)
+        score = self.motion.row_scores(cat, valid)  # (B, K), NaN: padding or no live prediction
+        bonus = torch.nan_to_num(cfg.refer_motion_weight * (score - cfg.refer_motion_center), nan=0.0)
+        return self._add_to_rows(logits, bonus), score
 
     @staticmethod
     def _add_to_rows(logits: torch.Tensor, per_row: torch.Tensor) -> torch.Tensor:

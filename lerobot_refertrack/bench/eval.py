@@ -86,6 +86,7 @@ EVAL_SWITCHES = {
     "steer_free_space": str,  # "predicted" / "ground_truth": free-space steering (avoid.py), with two of its fields
     "steer_horizon_s": float,
     "steer_clearance_m": float,
+    "floor_box_margin": float,  # > 0: the floor scan leaves out people's boxes widened by this share of each side
     "steer_hold_turn": _bool,  # true: a turn in place keeps its side until a forward command (avoid.HeldSteering)
     "planner_send": int,  # with several plans (planner_modes): k always sends plan k, -1 the best-scored
 }

@@ -57,6 +57,7 @@ class FloorScanConfig:
     min_score: float = 0.05  # candidates scoring below this do not vote
     vote_bin: float = 0.06  # colour bin width of the episode's votes
     near_fraction: float = 0.6  # a strip whose bottom row is not floor reads this share of the bottom row's distance
+    box_margin: float = 0.0  # people's boxes are widened by this share of their width and height on each side
 
     def __post_init__(self) -> None:
         if self.columns < 1 or self.max_range_m <= 0 or self.camera_height_m <= 0:
@@ -74,6 +75,8 @@ class FloorScanConfig:
                 f"FloorScanConfig needs 0 < color_tol <= 1, 0 < floor_fraction <= 1 and vote_bin > 0, got "
                 f"{self.color_tol}, {self.floor_fraction}, {self.vote_bin}"
             )
+        if not 0 <= self.box_margin <= 1:  # NaN too
+            raise ValueError(f"FloorScanConfig needs 0 <= box_margin <= 1 (a share of the box), got {self.box_margin}")
         if self.ref_rows < 1 or self.min_ref_pixels < 1 or self.above_penalty < 0 or not 0 < self.near_fraction <= 1:
             raise ValueError(
                 f"FloorScanConfig needs ref_rows >= 1, min_ref_pixels >= 1, above_penalty >= 0 and 0 < near_fraction "
@@ -92,12 +95,15 @@ class FloorScanConfig:
             return np.where(below > 0, self.camera_height_m / np.tan(np.maximum(below, 1e-9)), np.inf)
 
 
-def person_mask(shape: tuple[int, int], boxes: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the pixels inside the valid normalized xyxy ``boxes`` (K, 4)."""
+def person_mask(shape: tuple[int, int], boxes: np.ndarray, valid: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(H, W) bool: the pixels inside the valid normalized xyxy ``boxes`` (K, 4), each widened by ``margin`` times
+    its width and height on every side."""
     h, w = shape
     mask = np.zeros((h, w), dtype=bool)
     for (x0, y0, x1, y1), v in zip(boxes, valid, strict=True):
         if v > 0:
+            dx, dy = margin * (x1 - x0), margin * (y1 - y0)
+            x0, y0, x1, y1 = x0 - dx, y0 - dy, x1 + dx, y1 + dy
             c0, c1 = max(int(x0 * w), 0), min(int(math.ceil(x1 * w)), w)
             r0, r1 = max(int(y0 * h), 0), min(int(math.ceil(y1 * h)), h)
             mask[r0:r1, c0:c1] = True
@@ -194,7 +200,7 @@ class FloorScan:
         ground, edges = self.config.row_distances(h), strip_edges(w, self.config.columns)  # (H,), (F + 1,)
         for b in range(self.batch_size):
             image = images[b].transpose(1, 2, 0)  # (H, W, 3)
-            people = person_mask((h, w), boxes[b], valid[b])
+            people = person_mask((h, w), boxes[b], valid[b], self.config.box_margin)
             self._vote(b, image, people, ground, edges)
             out[b] = self._scan(image, people, self.floor_colour(b), ground, edges)
         return out

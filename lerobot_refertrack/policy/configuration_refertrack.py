@@ -345,6 +345,7 @@ class RefertrackConfig(PreTrainedConfig):
     floor_camera_pitch_deg: float = 0.0  # downwards positive
     floor_vfov_deg: float = 90.0  # the horizontal one is free_space_hfov_deg
     floor_color_tol: float = 0.08  # largest RGB channel difference (in [0, 1]) of a floor pixel to the floor colour
+    floor_box_margin: float = 0.0  # people's catalog boxes, left out of the scan, widened by this share on each side
     wrong_target_rate: float = 0.1  # training: chance a history box is replaced by another person's box or zeros
     history_dropout: float | None = (
         None  # training: chance a nav sample's whole TVBI history is "not seen" (zeros), the label kept: the refer
@@ -808,6 +809,7 @@ class RefertrackConfig(PreTrainedConfig):
                 camera_height_m=self.floor_camera_height_m,
                 camera_pitch_deg=self.floor_camera_pitch_deg,
                 color_tol=self.floor_color_tol,
+                box_margin=self.floor_box_margin,
             )
         except ValueError as err:
             raise ValueError(f"the floor_* fields (floor_camera_height_m, ...): {err}") from err

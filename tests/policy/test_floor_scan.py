@@ -89,6 +89,20 @@ def test_people_are_not_obstacles():
     assert (without[7:9] < with_box[7:9]).all()  # without its box the person ends the floor at its feet
 
 
+def test_a_box_margin_reads_through_a_person_wider_than_its_box():
+    """A person whose feet stick out of its (jittered) box ends the floor there; widening the box reads through it."""
+    tops = [44] * CFG.columns
+    image = _room(tops)
+    image[:, 46:60, 28:36] = np.array([0.8, 0.1, 0.1])[:, None, None]  # the person, strips 7 and 8
+    box = np.array([[[29 / W, 47 / H, 35 / W, 57 / H]]], np.float32)  # 1 px short each side, 3 rows short below
+    tight = _scan(image[None], box)[0]
+    wide = FloorScan(FloorScanConfig(box_margin=0.25), batch_size=1)  # rows 44.5-59.5, columns 27.5-36.5
+    widened = _scan(image[None], box, wide)[0]
+    assert (tight[7:9] < widened[7:9]).all()  # the tight box leaves the feet as an obstacle
+    np.testing.assert_allclose(widened[7:9], [_expected(44, 7), _expected(44, 8)], rtol=1e-5)
+    np.testing.assert_allclose(widened[:7], tight[:7])  # strips away from the person are unchanged
+
+
 def test_the_floor_colour_is_voted_over_the_episode_and_reset_forgets_it():
     scanner = FloorScan(CFG)
     tops = [44] * CFG.columns
@@ -139,6 +153,8 @@ def test_bad_config_names_the_field():
         FloorScanConfig(color_tol=0.0)
     with pytest.raises(ValueError, match="floor_camera_height_m"):
         tiny_config(steer_free_space="floor", floor_camera_height_m=-1.0)
+    with pytest.raises(ValueError, match="box_margin"):
+        tiny_config(steer_free_space="floor", floor_box_margin=float("nan"))
     assert FloorScanConfig().bearings() == pytest.approx(FreeSpaceConfig().bearings())  # the label's columns
 
 

@@ -22,6 +22,9 @@ prediction is live (``<NO_EXIST>`` unchanged), so with ``centre`` > 0 a row far 
 the catalog's normalized xyxy. After ``max_gap`` steps without a referral the prediction is dropped (no bonus) and the
 next referral starts a new model at rest. It holds a wrong referral as firmly as a right one: it is
 continuity, not identity.
+
+Measured (README "AE", 100 AT training episodes): the identity switches fall from 55 to 34 episodes and SR does not
+move, as the robot still loses the target out of view; off by default.
 """
 
 from __future__ import annotations

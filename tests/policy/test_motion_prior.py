@@ -181,27 +181,3 @@ def test_the_policy_adds_the_motion_scores_to_the_refer_logits(monkeypatch):
     assert moved > 0
     policy.reset()
     assert policy.motion is None  # a new episode starts without a prediction
-
-
-def test_the_motion_prior_is_an_evaluation_switch():
-    from lerobot_refertrack.bench.eval import split_switches
-
-    _, switches = split_switches(
-        "m=ckpt@refer_motion_weight=4@refer_motion_center=0.8@refer_motion_sigma=0.3@refer_motion_sigma_growth=0.05"
-        "@refer_motion_smoothing=0.7@refer_motion_max_gap=6"
-    )
-    assert switches == {
-        "refer_motion_weight": 4.0,
-        "refer_motion_center": 0.8,
-        "refer_motion_sigma_growth": 0.05,
-        "refer_motion_sigma": 0.3,
-        "refer_motion_smoothing": 0.7,
-        "refer_motion_max_gap": 6,
-    }
-    cfg = tiny_config()
-    for key, value in switches.items():
-        setattr(cfg, key, value)
-    cfg.check_evaluation_fields()  # valid
-    cfg.refer_motion_max_gap = 0
-    with pytest.raises(ValueError, match="refer_motion_max_gap must be >= 1"):
-        cfg.check_evaluation_fields()

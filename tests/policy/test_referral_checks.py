@@ -198,12 +198,24 @@ def test_keep_track_without_tracker_ids_is_refused():
         policy.select_action(_obs(episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, track_ids=False))
 
 
-def test_the_gate_is_an_evaluation_switch():
+@pytest.mark.parametrize(
+    ("field", "bad", "match"),
+    [
+        ("refer_gate_min_cos", -0.2, "refer_gate_min_cos must be in"),
+        ("refer_motion_max_gap", 0, "refer_motion_max_gap must be >= 1"),
+        ("floor_box_margin", 2.0, "box_margin"),
+    ],
+)
+def test_the_referral_checks_are_evaluation_switches(field, bad, match):
+    """The gate, the re-identification bonus, the motion prior (policy/motion_prior.py) and the floor scan's box
+    margin parse as refertrack-bench eval switches, and a bad value is named after the override."""
     from lerobot_refertrack.bench.eval import split_switches
 
     _, switches = split_switches(
         "g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3@refer_gate_keep_track=true"
-        "@refer_reid_weight=10@refer_reid_center=0.6"
+        "@refer_reid_weight=10@refer_reid_center=0.6@refer_motion_weight=4@refer_motion_center=0.8"
+        "@refer_motion_sigma=0.3@refer_motion_sigma_growth=0.05@refer_motion_smoothing=0.7@refer_motion_max_gap=6"
+        "@floor_box_margin=0.5"
     )
     assert switches == {
         "refer_gate_min_cos": 0.7,
@@ -211,13 +223,20 @@ def test_the_gate_is_an_evaluation_switch():
         "refer_gate_keep_track": True,
         "refer_reid_weight": 10.0,
         "refer_reid_center": 0.6,
+        "refer_motion_weight": 4.0,
+        "refer_motion_center": 0.8,
+        "refer_motion_sigma": 0.3,
+        "refer_motion_sigma_growth": 0.05,
+        "refer_motion_smoothing": 0.7,
+        "refer_motion_max_gap": 6,
+        "floor_box_margin": 0.5,
     }
     cfg = tiny_config()
     for key, value in switches.items():
         setattr(cfg, key, value)
     cfg.check_evaluation_fields()  # valid
-    cfg.refer_gate_min_cos = -0.2
-    with pytest.raises(ValueError, match="refer_gate_min_cos must be in"):
+    setattr(cfg, field, bad)
+    with pytest.raises(ValueError, match=match):
         cfg.check_evaluation_fields()
 
 

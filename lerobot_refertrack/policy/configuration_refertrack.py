@@ -29,6 +29,7 @@ from lerobot_refertrack import schema
 from lerobot_refertrack.avoid import SteerConfig
 from lerobot_refertrack.perception.detector import check_detector_spec
 from lerobot_refertrack.perception.floor import FloorScanConfig
+from lerobot_refertrack.policy.motion_prior import MotionPrior
 from lerobot_refertrack.policy.tokenizer import default_tiny_vocab
 from lerobot_refertrack.stall import StallRecoveryConfig
 
@@ -734,21 +735,8 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(
                 f"refer_motion_weight must be finite logits >= 0 (0 = off), got {self.refer_motion_weight}"
             )
-        if not (self.refer_motion_sigma > 0 and math.isfinite(self.refer_motion_sigma)):  # NaN too
-            raise ValueError(
-                f"refer_motion_sigma must be a finite box-height fraction > 0, got {self.refer_motion_sigma}"
-            )
         if not 0 <= self.refer_motion_center <= 1:  # NaN too
             raise ValueError(f"refer_motion_center must be a score in [0, 1], got {self.refer_motion_center}")
-        if not (self.refer_motion_sigma_growth >= 0 and math.isfinite(self.refer_motion_sigma_growth)):  # NaN too
-            raise ValueError(
-                "refer_motion_sigma_growth must be finite box heights per step >= 0, "
-                f"got {self.refer_motion_sigma_growth}"
-            )
-        if not 0 < self.refer_motion_smoothing <= 1:  # NaN too
-            raise ValueError(f"refer_motion_smoothing must be in (0, 1], got {self.refer_motion_smoothing}")
-        if self.refer_motion_max_gap < 1:
-            raise ValueError(f"refer_motion_max_gap must be >= 1 step, got {self.refer_motion_max_gap}")
         if self.refer_motion_weight > 0 and not self.use_refer_cot:
             raise ValueError("refer_motion_weight > 0 moves the referral: it needs use_refer_cot=True")
         if self.refer_gate_keep_track and self.refer_gate_min_cos == 0:
@@ -764,6 +752,7 @@ class RefertrackConfig(PreTrainedConfig):
         self.stall_recovery()  # raises on a bad stall_* value
         self.steering()  # raises on a bad steer_* value
         self.floor_scan()  # raises on a bad floor_* value
+        self.motion_prior(1)  # raises on a bad refer_motion_* value
 
     def stall_recovery(self) -> StallRecoveryConfig | None:
         """The stall recovery select_action applies, from the stall_* fields; None when stall_backout_steps is 0."""
@@ -797,6 +786,19 @@ class RefertrackConfig(PreTrainedConfig):
         except ValueError as err:
             raise ValueError(f"the steer_* fields (steer_<name> below): {err}") from err
         return None if self.steer_free_space == "off" else steer
+
+    def motion_prior(self, batch_size: int) -> MotionPrior:
+        """A fresh referred-box motion model for ``batch_size`` envs, from the refer_motion_* fields."""
+        try:
+            return MotionPrior(
+                self.refer_motion_sigma,
+                self.refer_motion_smoothing,
+                self.refer_motion_max_gap,
+                batch_size,
+                sigma_growth=self.refer_motion_sigma_growth,
+            )
+        except ValueError as err:
+            raise ValueError(f"the refer_motion_* fields (refer_motion_sigma, ...): {err}") from err
 
     def floor_scan(self) -> FloorScanConfig:
         """The "floor" scan's settings, from the floor_* and free_space_* fields."""

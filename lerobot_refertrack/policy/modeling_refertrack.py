@@ -1132,8 +1132,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             return logits, None
         b = logits.shape[0]
         if self.motion is None or self.motion.batch_size != b:
-            args = (cfg.refer_motion_sigma, cfg.refer_motion_smoothing, cfg.refer_motion_max_gap, b)
-            self.motion = MotionPrior(*args, sigma_growth=cfg.refer_motion_sigma_growth)
+            self.motion = cfg.motion_prior(b)
         score = self.motion.row_scores(cat, valid)  # (B, K), NaN: padding or no live prediction
         bonus = torch.nan_to_num(cfg.refer_motion_weight * (score - cfg.refer_motion_center), nan=0.0)
         return self._add_to_rows(logits, bonus), score

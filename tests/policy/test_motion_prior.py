@@ -130,11 +130,11 @@ def test_a_batch_of_another_size_is_refused():
     [
         (dict(refer_motion_weight=-1.0), "refer_motion_weight must be finite"),
         (dict(refer_motion_weight=float("inf")), "refer_motion_weight must be finite"),
-        (dict(refer_motion_sigma=0.0), "refer_motion_sigma must be"),
+        (dict(refer_motion_sigma=0.0), r"refer_motion_\* fields.*sigma must be"),
         (dict(refer_motion_center=1.5), "refer_motion_center must be a score"),
-        (dict(refer_motion_sigma_growth=float("nan")), "refer_motion_sigma_growth must be"),
-        (dict(refer_motion_smoothing=2.0), "refer_motion_smoothing must be in"),
-        (dict(refer_motion_max_gap=0), "refer_motion_max_gap must be >= 1"),
+        (dict(refer_motion_sigma_growth=float("nan")), "sigma_growth must be"),
+        (dict(refer_motion_smoothing=2.0), "smoothing must be in"),
+        (dict(refer_motion_max_gap=0), "max_gap must be >= 1"),
         (dict(refer_motion_weight=3.0, use_refer_cot=False, use_tvbi=False), "needs use_refer_cot=True"),
     ],
 )

@@ -202,7 +202,7 @@ def test_keep_track_without_tracker_ids_is_refused():
     ("field", "bad", "match"),
     [
         ("refer_gate_min_cos", -0.2, "refer_gate_min_cos must be in"),
-        ("refer_motion_max_gap", 0, "refer_motion_max_gap must be >= 1"),
+        ("refer_motion_max_gap", 0, r"refer_motion_\* fields.*max_gap must be >= 1"),
         ("floor_box_margin", 2.0, "box_margin"),
     ],
 )

@@ -8,7 +8,7 @@ import math
 
 import pytest
 import torch
-from refertrack_testlib import INSTRUCTIONS, episode, tiny_config
+from refertrack_testlib import episode, stream_obs, tiny_config
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy import RefertrackPolicy
@@ -159,15 +159,8 @@ def test_the_policy_adds_the_motion_scores_to_the_refer_logits(monkeypatch):
     policy.reset()
     ep, moved = episode(0, STEPS, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0
     for t in range(STEPS):
-        policy.select_action(
-            {
-                schema.IMAGE_KEY: ep["images"][t],
-                schema.CATALOG_BOXES_KEY: ep["boxes"][t],
-                schema.CATALOG_VALID_KEY: torch.ones(B, NUM_SLOTS),
-                schema.STATE_KEY: ep["state"][t],
-                schema.TASK_KEY: INSTRUCTIONS,
-            }
-        )
+        every_row = {schema.CATALOG_VALID_KEY: torch.ones(B, NUM_SLOTS), schema.STATE_KEY: ep["state"][t]}
+        policy.select_action(stream_obs(ep, t, every_row))
         out = policy.last_output
         score = out["motion_score"]  # (B, K)
         if t == 0:

@@ -53,6 +53,10 @@ RESIZE_MODES = ("bicubic", "bilinear")
 HISTORY_BOX_PADDINGS = ("earliest", "zero")
 TVBI_BOXES = ("referred", "ground_truth")
 REFER_FROM = ("model", "ground_truth")  # RefertrackConfig.refer_from
+REFER_HOLDS = ("off", "track", "motion")  # RefertrackConfig.refer_hold
+# the kinds of wrong referral refer_from='ground_truth' corrects (RefertrackConfig.refer_fix, "+"-joined):
+# <NO_EXIST> while the target is in a row, another row while it is in one, a row while it is in none
+REFER_ERRORS = ("declined", "other_shown", "other_hidden")
 REFER_CENTRE_MODES = ("add", "replace")  # RefertrackConfig.refer_centre_mode
 STEER_FREE_SPACE = ("off", "predicted", "floor", "ground_truth")  # RefertrackConfig.steer_free_space
 DINO_FAMILIES = ("dinov2", "dinov3")
@@ -315,10 +319,19 @@ class RefertrackConfig(PreTrainedConfig):
     # for at most this many steps, a referral to another id becomes <NO_EXIST>: the person may be behind someone
     # crossing and come back under its id (ByteTrack keeps lost tracks). Needs observation.catalog.track_id. 0 = off.
     refer_switch_delay_steps: int = 0
+    # a <NO_EXIST> answer kept on the person referred to last (ours; evaluation and deployment only): "track" = the
+    # row holding the last referred tracker id (needs observation.catalog.track_id); "motion" = the row the motion
+    # prior (refer_motion_*) scores highest, when that score is at least refer_hold_min_score. "off" = the answer.
+    refer_hold: str = "off"
+    refer_hold_min_score: float = 0.5
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
     # (the method); "ground_truth" = the catalog row that equals the batch's observation.target.box, <NO_EXIST> when
     # it is zeros (needs the env's expose_target_box): the waypoints of a policy that always refers right.
     refer_from: str = "model"
+    # which of the model's wrong referrals refer_from='ground_truth' replaces by the true row ("+"-joined kinds of
+    # REFER_ERRORS; the model's own referral, after the checks above, stays otherwise): all three = always the true
+    # row; e.g. "declined" alone measures what the model's refusals of a visible target cost.
+    refer_fix: str = "declined+other_shown+other_hidden"
     # stall recovery (ours; evaluation and deployment only, lerobot_refertrack/stall.py): after stall_detect_steps
     # steps of a forward command (> stall_command_min m/s) with no measured forward motion (< stall_speed_max m/s, from
     # observation.state), the next stall_backout_steps commands back out at stall_backout_speed m/s, the policy's yaw
@@ -743,16 +756,31 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError("refer_gate_keep_track=True changes the appearance gate: it needs refer_gate_min_cos > 0")
         if self.refer_switch_delay_steps < 0:
             raise ValueError(f"refer_switch_delay_steps must be >= 0 (0 = off), got {self.refer_switch_delay_steps}")
+        if self.refer_hold not in REFER_HOLDS:
+            raise ValueError(f"refer_hold must be one of {list(REFER_HOLDS)}, got {self.refer_hold!r}")
+        if self.refer_hold != "off" and not self.use_refer_cot:
+            raise ValueError(f"refer_hold={self.refer_hold!r} moves the referral: it needs use_refer_cot=True")
+        if not 0 < self.refer_hold_min_score <= 1:  # NaN too
+            raise ValueError(f"refer_hold_min_score must be a motion score in (0, 1], got {self.refer_hold_min_score}")
         if self.refer_gate_template_steps < 1:
             raise ValueError(f"refer_gate_template_steps must be >= 1, got {self.refer_gate_template_steps}")
         if self.refer_from not in REFER_FROM:
             raise ValueError(f"refer_from must be one of {list(REFER_FROM)}, got {self.refer_from!r}")
         if self.refer_from == "ground_truth" and not self.use_refer_cot:
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
+        if set(self.refer_fix_kinds()) != set(REFER_ERRORS) and self.refer_from != "ground_truth":
+            raise ValueError(f"refer_fix={self.refer_fix!r} corrects referrals: it needs refer_from='ground_truth'")
         self.stall_recovery()  # raises on a bad stall_* value
         self.steering()  # raises on a bad steer_* value
         self.floor_scan()  # raises on a bad floor_* value
         self.motion_prior(1)  # raises on a bad refer_motion_* value
+
+    def refer_fix_kinds(self) -> frozenset[str]:
+        """The kinds of wrong referral refer_from='ground_truth' corrects, from refer_fix."""
+        kinds = frozenset(self.refer_fix.split("+"))
+        if not kinds <= set(REFER_ERRORS) or "" in self.refer_fix.split("+"):
+            raise ValueError(f"refer_fix must be '+'-joined kinds of {list(REFER_ERRORS)}, got {self.refer_fix!r}")
+        return kinds
 
     def stall_recovery(self) -> StallRecoveryConfig | None:
         """The stall recovery select_action applies, from the stall_* fields; None when stall_backout_steps is 0."""

@@ -1004,11 +1004,11 @@ class RefertrackPolicy(PreTrainedPolicy):
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits, reid_cos = self._reid_bonus(self._track_bonus(logits, track_ids, valid), roi, valid)
             logits, motion = self._motion_bonus(logits, cat, valid)
+            slot = self._hold(logits.argmax(-1), track_ids, valid, motion)
+            slot, gate_cos = self._appearance_gate(slot, roi, track_ids)
+            slot = self._switch_delay(slot, track_ids, valid)
             if cfg.refer_from == "ground_truth":
-                slot = self._true_slot(true_box, cat, valid)
-            else:
-                slot, gate_cos = self._appearance_gate(logits.argmax(-1), roi, track_ids)
-                slot = self._switch_delay(slot, track_ids, valid)
+                slot = self._fixed_slot(slot, self._true_slot(true_box, cat, valid))
             box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             if self.motion is not None:
                 self.motion.update(slot < k, box)
@@ -1063,6 +1063,28 @@ class RefertrackPolicy(PreTrainedPolicy):
         b = slot.shape[0]
         tid = torch.cat([track_ids, track_ids.new_full((b, 1), -1)], dim=1)  # (B, K+1)
         return tid[torch.arange(b, device=slot.device), slot]
+
+    def _hold(
+        self, slot: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor, motion: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(B,) argmax slots -> the same with each <NO_EXIST> answer (slot K) moved to the row that continues the
+        last referral (``refer_hold``): the row holding the last referred tracker id, or the row of the highest
+        (B, K) ``motion`` score when it reaches ``refer_hold_min_score``; unchanged where there is none or when off."""
+        cfg, k = self.config, valid.shape[1]
+        if cfg.refer_hold == "off":
+            return slot
+        if cfg.refer_hold == "track":
+            _need_track_ids(track_ids, "refer_hold='track'")
+            if self.last_track_id is None:  # the episode's first step: nothing referred yet
+                return slot
+            last = self.last_track_id.to(slot.device)[:, None]  # (B, 1) -1: nobody referred yet
+            row_score = ((track_ids == last) & (last >= 0) & (valid > 0)).float()  # (B, K) 1 on the held track
+            min_score = 1.0
+        else:
+            row_score = torch.nan_to_num(motion, nan=0.0)  # (B, K) 0 for padding or no live prediction
+            min_score = cfg.refer_hold_min_score
+        best, row = row_score.max(-1)  # (B,), (B,)
+        return torch.where((slot == k) & (best >= min_score), row, slot)
 
     def _switch_delay(self, slot: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor) -> torch.Tensor:
         """(B,) referred slots -> the same with a change of track set to <NO_EXIST> while the last referred id has
@@ -1128,7 +1150,7 @@ class RefertrackPolicy(PreTrainedPolicy):
         ``refer_motion_center``) while its env's prediction of the referred box is live, and the (B, K) scores
         (unchanged and None when the weight is 0)."""
         cfg = self.config
-        if cfg.refer_motion_weight == 0:
+        if cfg.refer_motion_weight == 0 and cfg.refer_hold != "motion":
             return logits, None
         b = logits.shape[0]
         if self.motion is None or self.motion.batch_size != b:
@@ -1149,6 +1171,19 @@ class RefertrackPolicy(PreTrainedPolicy):
         seen = true.abs().sum(-1, keepdim=True) > 0  # (B, 1)
         same = (cat == true[:, None]).all(-1) & (valid > 0) & seen  # (B, K)
         return torch.where(same.any(-1), same.float().argmax(-1), torch.full((b,), k, device=cat.device))
+
+    def _fixed_slot(self, slot: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+        """(B,) the model's referred slots with the wrong ones of the kinds in ``refer_fix`` replaced by the true
+        slots ``true`` (B,), K meaning <NO_EXIST> in both."""
+        k, kinds = self.config.num_slots, self.config.refer_fix_kinds()
+        shown = true < k  # (B,) the target is in a row
+        wrong = {
+            "declined": shown & (slot == k),
+            "other_shown": shown & (slot < k) & (slot != true),
+            "other_hidden": ~shown & (slot < k),
+        }
+        fix = torch.stack([wrong[kind] for kind in sorted(kinds)]).any(0)  # (B,)
+        return torch.where(fix, true, slot)
 
     def _track_bonus(self, logits: torch.Tensor, track_ids: torch.Tensor | None, valid: torch.Tensor) -> torch.Tensor:
         """(B, K+1) refer logits plus ``refer_track_bonus`` on the valid row holding the last referred tracker id."""

@@ -12,9 +12,10 @@ from lerobot_refertrack.policy import RefertrackPolicy
 B, K, H, M = 2, 4, 4, 4
 
 
-def _policy(refer_from: str) -> RefertrackPolicy:
+def _policy(refer_from: str, **fields) -> RefertrackPolicy:
     torch.manual_seed(0)
-    policy = RefertrackPolicy(tiny_config(num_slots=K, history_len=H, num_waypoints=M, refer_from=refer_from))
+    cfg = tiny_config(num_slots=K, history_len=H, num_waypoints=M, refer_from=refer_from, **fields)
+    policy = RefertrackPolicy(cfg)
     policy.eval().reset()
     return policy
 
@@ -53,6 +54,38 @@ def test_the_true_row_is_referred_and_drives_the_waypoints():
     assert (forced.last_output["slot"] == K).all()
 
 
+def test_refer_fix_corrects_only_the_named_kinds_of_wrong_referral():
+    # the model's slots and the true ones for B = 5 envs, K meaning <NO_EXIST>: right, declined a shown target,
+    # another row while it is shown, a row while it is hidden, right <NO_EXIST>
+    model = torch.tensor([1, K, 2, 3, K])
+    true = torch.tensor([1, 0, 0, K, K])
+    wanted = {
+        "declined": [1, 0, 2, 3, K],
+        "other_shown": [1, K, 0, 3, K],
+        "other_hidden": [1, K, 2, K, K],
+        "declined+other_shown": [1, 0, 0, 3, K],
+        "declined+other_shown+other_hidden": [1, 0, 0, K, K],
+    }
+    for kinds, slots in wanted.items():
+        fixed = _policy("ground_truth", refer_fix=kinds)._fixed_slot(model, true)
+        assert fixed.tolist() == slots, kinds
+
+
+def test_refer_fix_leaves_the_models_referral_in_closed_loop():
+    ep = episode(0, 2, B, K, n_valid=K)
+    plain = _policy("model")
+    plain.select_action(_obs(ep, 0, None))
+    other = (plain.last_output["slot"] + 1) % K  # (B,) a row the model did not pick
+    truth = _boxes(ep, 0)[torch.arange(B), other]  # (B, 4)
+    declined_only = _policy("ground_truth", refer_fix="declined")
+    declined_only.select_action(_obs(ep, 0, truth))  # the model referred to another row: not a decline, kept
+    assert torch.equal(declined_only.last_output["slot"], plain.last_output["slot"])
+    assert torch.allclose(declined_only.last_output["waypoints"], plain.last_output["waypoints"])
+    shown = _policy("ground_truth", refer_fix="other_shown")
+    shown.select_action(_obs(ep, 0, truth))
+    assert torch.equal(shown.last_output["slot"], other)
+
+
 def test_a_missing_target_box_or_no_refer_cot_is_refused():
     ep = episode(1, 1, B, K, n_valid=K)
     with pytest.raises(ValueError, match="expose_target_box"):
@@ -61,6 +94,10 @@ def test_a_missing_target_box_or_no_refer_cot_is_refused():
         tiny_config(refer_from="oracle")
     with pytest.raises(ValueError, match="needs use_refer_cot"):
         tiny_config(refer_from="ground_truth", use_refer_cot=False, use_tvbi=False)
+    with pytest.raises(ValueError, match="refer_fix must be '\\+'-joined kinds of"):
+        tiny_config(refer_from="ground_truth", refer_fix="declined+hidden")
+    with pytest.raises(ValueError, match="needs refer_from='ground_truth'"):
+        tiny_config(refer_fix="declined")
 
 
 def test_the_bench_switch_names_the_row(tmp_path):

@@ -2,7 +2,8 @@
 direction of an episode's first referrals and declines a later referral that does not look like it; <NO_EXIST>, the
 first referrals and (refer_gate_keep_track) the continuing track pass; templates are per env. refer_reid_weight: the
 same template lifts the logits of the rows that look like it. refer_switch_delay_steps: no change of track while the
-last referred one is briefly gone. Bad values named."""
+last referred one is briefly gone. refer_hold: a <NO_EXIST> answer kept on the last referred track's row or on the
+row at the motion prior's prediction. Bad values named."""
 
 import math
 
@@ -204,6 +205,8 @@ def test_keep_track_without_tracker_ids_is_refused():
         ("refer_gate_min_cos", -0.2, "refer_gate_min_cos must be in"),
         ("refer_motion_max_gap", 0, r"refer_motion_\* fields.*max_gap must be >= 1"),
         ("floor_box_margin", 2.0, "box_margin"),
+        ("refer_hold", "both", "refer_hold must be one of"),
+        ("refer_hold_min_score", 1.5, "refer_hold_min_score must be"),
     ],
 )
 def test_the_referral_checks_are_evaluation_switches(field, bad, match):
@@ -215,7 +218,7 @@ def test_the_referral_checks_are_evaluation_switches(field, bad, match):
         "g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3@refer_gate_keep_track=true"
         "@refer_reid_weight=10@refer_reid_center=0.6@refer_motion_weight=4@refer_motion_center=0.8"
         "@refer_motion_sigma=0.3@refer_motion_sigma_growth=0.05@refer_motion_smoothing=0.7@refer_motion_max_gap=6"
-        "@floor_box_margin=0.5"
+        "@floor_box_margin=0.5@refer_hold=motion@refer_hold_min_score=0.4"
     )
     assert switches == {
         "refer_gate_min_cos": 0.7,
@@ -230,6 +233,8 @@ def test_the_referral_checks_are_evaluation_switches(field, bad, match):
         "refer_motion_smoothing": 0.7,
         "refer_motion_max_gap": 6,
         "floor_box_margin": 0.5,
+        "refer_hold": "motion",
+        "refer_hold_min_score": 0.4,
     }
     cfg = tiny_config()
     for key, value in switches.items():
@@ -275,3 +280,59 @@ def test_switch_delay_needs_tracker_ids_and_a_sane_value():
     policy.reset()
     with pytest.raises(ValueError, match="refer_switch_delay_steps=3 needs the tracker ids"):
         policy.select_action(_obs(episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, track_ids=False))
+
+
+def _held_rollout(monkeypatch, steps: list[dict], **fields) -> list[list[int]]:
+    """The policy's referred slots over steps given as observation overrides, with refer logits fixed to row 2 on
+    the first step and <NO_EXIST> after it (so every later referral is the hold's)."""
+    first = torch.tensor([0.0, 0.0, 5.0, 0.0, 0.0]).expand(B, -1)  # (B, K+1): rows 0..3, <NO_EXIST>
+    later = torch.tensor([0.0, 0.0, 0.0, 0.0, 5.0]).expand(B, -1)
+    calls = iter([first] + [later] * (len(steps) - 1))
+    monkeypatch.setattr(RefertrackPolicy, "_refer_logits", lambda self, q, h, v: next(calls).clone())
+    torch.manual_seed(0)
+    policy = RefertrackPolicy(tiny_config(num_slots=NUM_SLOTS, history_len=4, **fields)).eval()
+    policy.reset()
+    ep, slots = episode(0, len(steps), B, NUM_SLOTS, n_valid=NUM_SLOTS), []
+    for t, overrides in enumerate(steps):
+        policy.select_action({**_obs(ep, t), **overrides})
+        slots.append(policy.last_output["slot"].tolist())
+    return slots
+
+
+def test_hold_track_keeps_a_declined_referral_on_the_last_referred_track(monkeypatch):
+    ids = 10 + torch.arange(NUM_SLOTS).expand(B, -1)  # row r holds id 10 + r: row 2 (id 12) is referred first
+    moved = torch.tensor([[12, 10, 11, 13], [10, 11, 13, 12]])  # id 12 now in row 0 (env 0) and row 3 (env 1)
+    gone = torch.tensor([[20, 21, 22, 23]] * B)  # id 12 in no row
+    steps = [{schema.CATALOG_TRACK_ID_KEY: t} for t in (ids, moved, gone)]
+    assert _held_rollout(monkeypatch, steps, refer_hold="track") == [[2, 2], [0, 3], [NUM_SLOTS, NUM_SLOTS]]
+    assert _held_rollout(monkeypatch, steps) == [[2, 2], [NUM_SLOTS] * B, [NUM_SLOTS] * B]  # off: the answer
+    with pytest.raises(ValueError, match="refer_hold='track' needs the tracker ids"):
+        _held_rollout(monkeypatch, [{}, {schema.CATALOG_TRACK_ID_KEY: None}], refer_hold="track")
+
+
+def test_hold_motion_keeps_a_declined_referral_on_the_row_at_the_predicted_place(monkeypatch):
+    box = torch.tensor([0.4, 0.3, 0.5, 0.7])  # the first referral's box (row 2), at rest: predicted there
+    far = torch.tensor([[0.0, 0.0, 0.1, 0.1], [0.8, 0.0, 0.9, 0.1], [0.0, 0.8, 0.1, 0.9]])  # 3 rows far from it
+    cat0 = torch.stack([far[0], far[1], box, far[2]]).expand(B, -1, -1)
+    near = box + torch.tensor([0.02, 0.0, 0.02, 0.0])  # the same person a little to the right, now in row 1
+    cat1 = torch.stack([far[0], near, far[1], far[2]]).expand(B, -1, -1)
+    cat2 = torch.stack([far[0], far[1], far[2], far[1]]).expand(B, -1, -1)  # nobody near the prediction
+    steps = [{schema.CATALOG_BOXES_KEY: c} for c in (cat0, cat1, cat2)]
+    held = _held_rollout(monkeypatch, steps, refer_hold="motion", refer_hold_min_score=0.5)
+    assert held == [[2, 2], [1, 1], [NUM_SLOTS, NUM_SLOTS]]
+    strict = _held_rollout(monkeypatch, steps, refer_hold="motion", refer_hold_min_score=1.0)  # 0.02 off: < 1
+    assert strict == [[2, 2], [NUM_SLOTS] * B, [NUM_SLOTS] * B]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (dict(refer_hold="last"), "refer_hold must be one of"),
+        (dict(refer_hold="track", use_refer_cot=False, use_tvbi=False), "needs use_refer_cot=True"),
+        (dict(refer_hold_min_score=0.0), r"refer_hold_min_score must be a motion score in \(0, 1\]"),
+        (dict(refer_hold_min_score=float("nan")), "refer_hold_min_score must be"),
+    ],
+)
+def test_bad_hold_values_are_named(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        tiny_config(**overrides)

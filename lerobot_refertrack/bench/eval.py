@@ -13,7 +13,7 @@ and ``path@stall_backout_steps=4`` (the stall recovery of ``stall.py``; the base
 set those evaluation-only config fields of the loaded checkpoint (``EVAL_SWITCHES``);
 suffixes combine (``path@gtbox@command_horizon=4``). ``path@refer_from=ground_truth`` is a diagnostic: the policy is
 handed the right referral every step (the env exposes the target's row), so its row measures the waypoint head alone;
-with ``@refer_fix=declined`` (or ``other_shown``, ``other_hidden``, "+"-joined) only those wrong referrals are corrected.
+with ``@refer_fix=declined`` (or ``other_shown``, ``other_hidden``, "+"-joined) only those wrong referrals change.
 Each method runs the packaged val suite of each split through ``sim.evaluate.run_callable`` (one vector env, the sim's
 own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
 against the ground-truth boxes of the frame). One output folder receives:
@@ -83,7 +83,7 @@ EVAL_SWITCHES = {
     "refer_hold_min_score": float,
     "refer_switch_delay_steps": int,  # > 0: no change of track for this many steps after the last one vanished
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
-    "refer_fix": str,  # with refer_from=ground_truth: which wrong referrals it corrects ("declined", "other_shown", ...)
+    "refer_fix": str,  # with refer_from=ground_truth: the wrong referrals it corrects ("declined", "other_shown", ...)
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields
     "stall_detect_steps": int,
     "stall_backout_speed": float,

@@ -79,6 +79,7 @@ EVAL_SWITCHES = {
     "refer_motion_sigma_growth": float,
     "refer_motion_smoothing": float,
     "refer_motion_max_gap": int,
+    "refer_none_bias": float,  # < 0: <NO_EXIST> loses this many logits, so a close second row is referred
     "refer_hold": str,  # "track" / "motion": a <NO_EXIST> answer kept on the last referred person's row
     "refer_hold_min_score": float,
     "refer_switch_delay_steps": int,  # > 0: no change of track for this many steps after the last one vanished

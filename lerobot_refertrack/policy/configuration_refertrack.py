@@ -322,6 +322,9 @@ class RefertrackConfig(PreTrainedConfig):
     # a <NO_EXIST> answer kept on the person referred to last (ours; evaluation and deployment only): "track" = the
     # row holding the last referred tracker id (needs observation.catalog.track_id); "motion" = the row the motion
     # prior (refer_motion_*) scores highest, when that score is at least refer_hold_min_score. "off" = the answer.
+    # logits added to <NO_EXIST>'s refer logit before the argmax (ours; evaluation and deployment only): < 0 refuses
+    # less, so a close second row is referred instead. 0 = off.
+    refer_none_bias: float = 0.0
     refer_hold: str = "off"
     refer_hold_min_score: float = 0.5
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits
@@ -756,6 +759,10 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError("refer_gate_keep_track=True changes the appearance gate: it needs refer_gate_min_cos > 0")
         if self.refer_switch_delay_steps < 0:
             raise ValueError(f"refer_switch_delay_steps must be >= 0 (0 = off), got {self.refer_switch_delay_steps}")
+        if not math.isfinite(self.refer_none_bias):
+            raise ValueError(f"refer_none_bias must be a finite logit offset (0 = off), got {self.refer_none_bias}")
+        if self.refer_none_bias != 0 and not self.use_refer_cot:
+            raise ValueError("refer_none_bias moves the referral: it needs use_refer_cot=True")
         if self.refer_hold not in REFER_HOLDS:
             raise ValueError(f"refer_hold must be one of {list(REFER_HOLDS)}, got {self.refer_hold!r}")
         if self.refer_hold != "off" and not self.use_refer_cot:

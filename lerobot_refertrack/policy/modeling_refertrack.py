@@ -1004,6 +1004,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             logits = self._refer_logits(hidden[:, -1], hidden, valid)  # (B, K+1), restricted to valid + NO_EXIST
             logits, reid_cos = self._reid_bonus(self._track_bonus(logits, track_ids, valid), roi, valid)
             logits, motion = self._motion_bonus(logits, cat, valid)
+            logits = torch.cat([logits[:, :k], logits[:, k:] + cfg.refer_none_bias], dim=1)  # <NO_EXIST> offset
             slot = self._hold(logits.argmax(-1), track_ids, valid, motion)
             slot, gate_cos = self._appearance_gate(slot, roi, track_ids)
             slot = self._switch_delay(slot, track_ids, valid)

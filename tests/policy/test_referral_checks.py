@@ -3,7 +3,7 @@ direction of an episode's first referrals and declines a later referral that doe
 first referrals and (refer_gate_keep_track) the continuing track pass; templates are per env. refer_reid_weight: the
 same template lifts the logits of the rows that look like it. refer_switch_delay_steps: no change of track while the
 last referred one is briefly gone. refer_hold: a <NO_EXIST> answer kept on the last referred track's row or on the
-row at the motion prior's prediction. Bad values named."""
+row at the motion prior's prediction. refer_none_bias: <NO_EXIST>'s logit offset. Bad values named."""
 
 import math
 
@@ -207,6 +207,7 @@ def test_keep_track_without_tracker_ids_is_refused():
         ("floor_box_margin", 2.0, "box_margin"),
         ("refer_hold", "both", "refer_hold must be one of"),
         ("refer_hold_min_score", 1.5, "refer_hold_min_score must be"),
+        ("refer_none_bias", float("inf"), "refer_none_bias must be"),
     ],
 )
 def test_the_referral_checks_are_evaluation_switches(field, bad, match):
@@ -218,7 +219,7 @@ def test_the_referral_checks_are_evaluation_switches(field, bad, match):
         "g=ckpt@refer_gate_min_cos=0.7@refer_gate_template_steps=3@refer_gate_keep_track=true"
         "@refer_reid_weight=10@refer_reid_center=0.6@refer_motion_weight=4@refer_motion_center=0.8"
         "@refer_motion_sigma=0.3@refer_motion_sigma_growth=0.05@refer_motion_smoothing=0.7@refer_motion_max_gap=6"
-        "@floor_box_margin=0.5@refer_hold=motion@refer_hold_min_score=0.4"
+        "@floor_box_margin=0.5@refer_hold=motion@refer_hold_min_score=0.4@refer_none_bias=-2"
     )
     assert switches == {
         "refer_gate_min_cos": 0.7,
@@ -235,6 +236,7 @@ def test_the_referral_checks_are_evaluation_switches(field, bad, match):
         "floor_box_margin": 0.5,
         "refer_hold": "motion",
         "refer_hold_min_score": 0.4,
+        "refer_none_bias": -2.0,
     }
     cfg = tiny_config()
     for key, value in switches.items():
@@ -336,3 +338,20 @@ def test_hold_motion_keeps_a_declined_referral_on_the_row_at_the_predicted_place
 def test_bad_hold_values_are_named(overrides, match):
     with pytest.raises(ValueError, match=match):
         tiny_config(**overrides)
+
+
+def test_none_bias_refers_a_close_second_row_instead_of_no_exist(monkeypatch):
+    """<NO_EXIST> leads row 1 by 1 logit: answered with no bias, row 1 with a bias of -2, <NO_EXIST> again at -0.5."""
+    raw = torch.tensor([0.0, 2.0, 0.0, 0.0, 3.0]).expand(B, -1)  # (B, K+1): rows 0..3, <NO_EXIST>
+    monkeypatch.setattr(RefertrackPolicy, "_refer_logits", lambda self, q, h, v: raw.clone())
+    ep = episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS)
+    for bias, wanted in ((0.0, NUM_SLOTS), (-2.0, 1), (-0.5, NUM_SLOTS)):
+        policy = RefertrackPolicy(tiny_config(num_slots=NUM_SLOTS, history_len=4, refer_none_bias=bias)).eval()
+        policy.reset()
+        policy.select_action(_obs(ep, 0))
+        assert policy.last_output["slot"].tolist() == [wanted] * B, bias
+        assert policy.last_output["refer_logits"][:, -1].tolist() == [3.0 + bias] * B
+    with pytest.raises(ValueError, match="refer_none_bias must be a finite logit offset"):
+        tiny_config(refer_none_bias=float("nan"))
+    with pytest.raises(ValueError, match="refer_none_bias moves the referral"):
+        tiny_config(refer_none_bias=-1.0, use_refer_cot=False, use_tvbi=False)

@@ -1,5 +1,6 @@
 """refer_from='ground_truth': select_action refers to the catalog row equal to observation.target.box (<NO_EXIST>
-when it is zeros), whatever the logits say, and its waypoints and TVBI follow that row; bad uses are refused."""
+when it is zeros), whatever the logits say, and its waypoints and TVBI follow that row; refer_fix limits that to the
+named kinds of wrong referral; bad uses are refused."""
 
 import pytest
 import torch
@@ -38,12 +39,17 @@ def _obs(ep: dict, step: int, target_box: torch.Tensor | None) -> dict:
     return obs
 
 
-def test_the_true_row_is_referred_and_drives_the_waypoints():
-    ep = episode(0, 2, B, K, n_valid=K)
+def _other_row(ep: dict) -> tuple[RefertrackPolicy, torch.Tensor, torch.Tensor]:
+    """The plain policy after step 0, a (B,) row it did not pick and that row's (B, 4) box."""
     plain = _policy("model")
     plain.select_action(_obs(ep, 0, None))
-    wanted = (plain.last_output["slot"] + 1) % K  # (B,) a row the model did not pick
-    truth = _boxes(ep, 0)[torch.arange(B), wanted]  # (B, 4)
+    other = (plain.last_output["slot"] + 1) % K  # (B,)
+    return plain, other, _boxes(ep, 0)[torch.arange(B), other]
+
+
+def test_the_true_row_is_referred_and_drives_the_waypoints():
+    ep = episode(0, 2, B, K, n_valid=K)
+    plain, wanted, truth = _other_row(ep)
     forced = _policy("ground_truth")
     forced.select_action(_obs(ep, 0, truth))
     assert torch.equal(forced.last_output["slot"], wanted)
@@ -73,10 +79,7 @@ def test_refer_fix_corrects_only_the_named_kinds_of_wrong_referral():
 
 def test_refer_fix_leaves_the_models_referral_in_closed_loop():
     ep = episode(0, 2, B, K, n_valid=K)
-    plain = _policy("model")
-    plain.select_action(_obs(ep, 0, None))
-    other = (plain.last_output["slot"] + 1) % K  # (B,) a row the model did not pick
-    truth = _boxes(ep, 0)[torch.arange(B), other]  # (B, 4)
+    plain, other, truth = _other_row(ep)
     declined_only = _policy("ground_truth", refer_fix="declined")
     declined_only.select_action(_obs(ep, 0, truth))  # the model referred to another row: not a decline, kept
     assert torch.equal(declined_only.last_output["slot"], plain.last_output["slot"])

@@ -319,12 +319,12 @@ class RefertrackConfig(PreTrainedConfig):
     # for at most this many steps, a referral to another id becomes <NO_EXIST>: the person may be behind someone
     # crossing and come back under its id (ByteTrack keeps lost tracks). Needs observation.catalog.track_id. 0 = off.
     refer_switch_delay_steps: int = 0
-    # a <NO_EXIST> answer kept on the person referred to last (ours; evaluation and deployment only): "track" = the
-    # row holding the last referred tracker id (needs observation.catalog.track_id); "motion" = the row the motion
-    # prior (refer_motion_*) scores highest, when that score is at least refer_hold_min_score. "off" = the answer.
     # logits added to <NO_EXIST>'s refer logit before the argmax (ours; evaluation and deployment only): < 0 refuses
     # less, so a close second row is referred instead. 0 = off.
     refer_none_bias: float = 0.0
+    # a <NO_EXIST> answer kept on the person referred to last (ours; evaluation and deployment only): "track" = the
+    # row holding the last referred tracker id (needs observation.catalog.track_id); "motion" = the row the motion
+    # prior (refer_motion_*) scores highest, when that score is at least refer_hold_min_score. "off" = the answer.
     refer_hold: str = "off"
     refer_hold_min_score: float = 0.5
     # what select_action refers to (ours; evaluation only, a diagnostic): "model" = the argmax of the refer logits

@@ -1149,7 +1149,7 @@ class RefertrackPolicy(PreTrainedPolicy):
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, K+1) refer logits plus ``refer_motion_weight`` * (each valid row's motion score minus
         ``refer_motion_center``) while its env's prediction of the referred box is live, and the (B, K) scores
-        (unchanged and None when the weight is 0)."""
+        (unchanged and None when the weight is 0 and ``refer_hold`` does not read the scores)."""
         cfg = self.config
         if cfg.refer_motion_weight == 0 and cfg.refer_hold != "motion":
             return logits, None

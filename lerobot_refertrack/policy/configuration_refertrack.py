@@ -775,7 +775,7 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"refer_from must be one of {list(REFER_FROM)}, got {self.refer_from!r}")
         if self.refer_from == "ground_truth" and not self.use_refer_cot:
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
-        if set(self.refer_fix_kinds()) != set(REFER_ERRORS) and self.refer_from != "ground_truth":
+        if self.refer_fix_kinds() != set(REFER_ERRORS) and self.refer_from != "ground_truth":
             raise ValueError(f"refer_fix={self.refer_fix!r} corrects referrals: it needs refer_from='ground_truth'")
         self.stall_recovery()  # raises on a bad stall_* value
         self.steering()  # raises on a bad steer_* value
@@ -785,7 +785,7 @@ class RefertrackConfig(PreTrainedConfig):
     def refer_fix_kinds(self) -> frozenset[str]:
         """The kinds of wrong referral refer_from='ground_truth' corrects, from refer_fix."""
         kinds = frozenset(self.refer_fix.split("+"))
-        if not kinds <= set(REFER_ERRORS) or "" in self.refer_fix.split("+"):
+        if not kinds <= set(REFER_ERRORS):  # an empty kind ("a++b") too
             raise ValueError(f"refer_fix must be '+'-joined kinds of {list(REFER_ERRORS)}, got {self.refer_fix!r}")
         return kinds
 

@@ -1078,8 +1078,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             _need_track_ids(track_ids, "refer_hold='track'")
             if self.last_track_id is None:  # the episode's first step: nothing referred yet
                 return slot
-            last = self.last_track_id.to(slot.device)[:, None]  # (B, 1) -1: nobody referred yet
-            row_score = ((track_ids == last) & (last >= 0) & (valid > 0)).float()  # (B, K) 1 on the held track
+            row_score = self._last_track_rows(track_ids, valid).float()  # (B, K) 1 on the held track
             min_score = 1.0
         else:
             row_score = torch.nan_to_num(motion, nan=0.0)  # (B, K) 0 for padding or no live prediction
@@ -1098,7 +1097,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             return slot
         k = valid.shape[1]
         last = self.last_track_id.to(slot.device)  # (B,) -1: nobody referred yet
-        present = ((track_ids == last[:, None]) & (valid > 0)).any(1)  # (B,) the last referred track is in view
+        present = self._last_track_rows(track_ids, valid).any(1)  # (B,) the last referred track is in view
         if self.lost_steps is None or self.lost_steps.shape != last.shape:
             self.lost_steps = torch.zeros_like(last)
         self.lost_steps = torch.where(present | (last < 0), 0, self.lost_steps.to(slot.device) + 1)
@@ -1191,6 +1190,11 @@ class RefertrackPolicy(PreTrainedPolicy):
         bonus = self.config.refer_track_bonus
         if bonus == 0 or self.last_track_id is None or track_ids is None:
             return logits
-        last = self.last_track_id.to(logits.device)[:, None]  # (B, 1)
-        same = (track_ids == last) & (last >= 0) & (valid > 0)  # (B, K)
+        same = self._last_track_rows(track_ids, valid)  # (B, K)
         return self._add_to_rows(logits, bonus * same.to(logits.dtype))
+
+    def _last_track_rows(self, track_ids: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B, K) whether each valid row holds the tracker id referred to last (none while nobody was referred);
+        track_ids (B, K), and ``last_track_id`` set."""
+        last = self.last_track_id.to(track_ids.device)[:, None]  # (B, 1) -1: nobody referred yet
+        return (track_ids == last) & (last >= 0) & (valid > 0)

@@ -3,6 +3,7 @@
 ``select_action``, the postprocessor).
 
     runner = PolicyRunner("outputs/train/refertrack_tiny/checkpoints/last/pretrained_model")  # tvbi_boxes="referred"
+    # switches={"fallback_stop": False, ...}: evaluation-only config fields set on the loaded policy
     runner.reset()                                        # at every episode start of the batch
     actions, slots = runner.act(batched_obs, [instruction] * B)   # (B, 3) float32, (B,) int64 (K = <NO_EXIST>)
 """
@@ -26,9 +27,14 @@ def batched(obs: dict) -> dict:
 class PolicyRunner:
     """Loads a saved policy with its processors once; ``act`` runs one streaming step for a batch of sub-envs."""
 
-    def __init__(self, policy_path: str, device: str = "cpu", tvbi_boxes: str = "referred") -> None:
+    def __init__(
+        self, policy_path: str, device: str = "cpu", tvbi_boxes: str = "referred", switches: dict | None = None
+    ) -> None:
         self.policy = RefertrackPolicy.from_pretrained(policy_path)
         self.policy.config.set_tvbi_boxes(tvbi_boxes)  # "ground_truth" needs the env's expose_target_box
+        for key, value in (switches or {}).items():  # evaluation-only fields (bench.eval.EVAL_SWITCHES): no weights
+            setattr(self.policy.config, key, value)
+        self.policy.config.check_evaluation_fields()
         self.policy.to(device).eval()
         self.pre, self.post = make_pre_post_processors(
             self.policy.config,

@@ -444,11 +444,7 @@ class PolicyMethod:
         from lerobot_refertrack.rollout import PolicyRunner
 
         self.name, self.path, self.tvbi_boxes = name, path, tvbi_boxes
-        self.runner = PolicyRunner(path, device, tvbi_boxes)
-        cfg = self.runner.policy.config
-        for key, value in (switches or {}).items():  # evaluation-only fields: no weight depends on them
-            setattr(cfg, key, value)
-        cfg.check_evaluation_fields()
+        self.runner = PolicyRunner(path, device, tvbi_boxes, switches)
 
     def reset(self, obs: dict, vec, tasks: list[str]) -> None:
         self.runner.reset()

@@ -34,7 +34,9 @@ BETA_STREAM = 37  # rng stream id of the expert-or-policy draw: rng(seed, episod
 
 class PolicyDriver:
     """Executes a checkpoint's command (``rollout.PolicyRunner``, one sub-env), or the expert's with probability
-    ``expert_mix``, plus optional Gaussian noise of ``noise_std``."""
+    ``expert_mix``, plus optional Gaussian noise of ``noise_std``. ``policy_path`` may carry evaluation switches as
+    ``refertrack-bench eval`` writes them (``path@fallback_stop=false@steer_free_space=floor``), so the states
+    visited are those of the policy as it is deployed."""
 
     def __init__(
         self,
@@ -47,7 +49,8 @@ class PolicyDriver:
 
         if not 0.0 <= expert_mix <= 1.0:
             raise ValueError(f"expert_mix must be in [0, 1], got {expert_mix}")
-        self.runner = PolicyRunner(policy_path, device)
+        path, switches = driver_switches(policy_path)
+        self.runner = PolicyRunner(path, device, switches=switches)
         self.expert_mix, self.noise_std = float(expert_mix), np.asarray(noise_std, dtype=np.float64)
         self.policy_steps = 0  # steps whose executed command was the policy's (for the summary)
         self.steps = 0
@@ -73,6 +76,18 @@ class PolicyDriver:
         return cmd.astype(np.float32)
 
 
+def driver_switches(spec: str) -> tuple[str, dict]:
+    """``"ckpt@fallback_stop=false"`` -> (``"ckpt"``, {fallback_stop: False}), by ``bench.eval.split_switches``.
+    Switches that read the env's ground-truth target box (``@gtbox``, ``refer_from=ground_truth``) are refused: the
+    driver must act on what a deployed policy sees."""
+    from lerobot_refertrack.bench.eval import split_switches
+
+    path, switches = split_switches(spec)
+    if "@" in path or switches.get("refer_from", "model") == "ground_truth":
+        raise ValueError(f"--policy_path {spec!r}: ground-truth switches (@gtbox, refer_from=ground_truth) can't drive")
+    return path, switches
+
+
 def aggregate_rounds(sources: list[Path], output: Path) -> Path:
     """Merges ``sources`` (same schema) into ``output`` with LeRobot's ``aggregate_datasets``; returns ``output``."""
     missing = [str(s) for s in sources if not (Path(s) / "meta" / "info.json").is_file()]
@@ -88,7 +103,12 @@ def aggregate_rounds(sources: list[Path], output: Path) -> Path:
 def parse_args(argv: list[str] | None) -> tuple[CollectConfig, list[Path]]:
     d = CollectConfig()
     p = argparse.ArgumentParser(prog="refertrack-dagger", description=__doc__.split("\n")[0])
-    p.add_argument("--policy_path", required=True, help="the checkpoint that drives (a saved policy directory)")
+    p.add_argument(
+        "--policy_path",
+        required=True,
+        help="the checkpoint that drives (a saved policy directory), optionally with refertrack-bench eval's "
+        "@name=value switches",
+    )
     p.add_argument("--output", required=True, help="dataset root of this round")
     p.add_argument("--num_episodes", type=int, default=d.num_episodes)
     p.add_argument("--mix", default=":".join(f"{w:g}" for w in d.mix), help="STT:DT:AT weights")
@@ -107,8 +127,12 @@ def parse_args(argv: list[str] | None) -> tuple[CollectConfig, list[Path]]:
     add_variety_args(p)
     p.add_argument("--aggregate", default="", help="comma-separated earlier dataset roots to merge with this round")
     a = p.parse_args(argv)
-    if not (Path(a.policy_path) / "config.json").is_file():
-        p.error(f"--policy_path {a.policy_path!r} is not a saved policy directory (no config.json)")
+    try:
+        path, _ = driver_switches(a.policy_path)
+    except ValueError as err:
+        p.error(str(err))
+    if not (Path(path) / "config.json").is_file():
+        p.error(f"--policy_path {a.policy_path!r}: {path!r} is not a saved policy directory (no config.json)")
     config = config_from_args(
         p, a, keep="all", policy_path=a.policy_path, expert_mix=a.expert_mix, policy_device=a.device
     )

@@ -84,6 +84,24 @@ def test_dagger_rounds_write_every_episode_and_aggregate(tmp_path):
     assert err.value.code == 2
 
 
+def test_the_driver_takes_evaluation_switches_and_refuses_ground_truth(tmp_path):
+    ckpt = write_tiny_checkpoint(tmp_path / "ckpt", num_slots=4, image_size=64)
+    driver = dagger.PolicyDriver(f"{ckpt}@fallback_stop=false@refer_none_bias=-2")
+    cfg = driver.runner.policy.config
+    assert cfg.fallback_stop is False and cfg.refer_none_bias == -2.0
+    assert dagger.PolicyDriver(str(ckpt)).runner.policy.config.refer_none_bias == 0.0  # no switch, the saved value
+    for spec in (f"{ckpt}@gtbox", f"{ckpt}@refer_from=ground_truth"):
+        with pytest.raises(ValueError, match="ground-truth switches"):
+            dagger.driver_switches(spec)
+    with pytest.raises(ValueError, match="unknown switch 'no_such'"):
+        dagger.driver_switches(f"{ckpt}@no_such=1")
+    with pytest.raises(ValueError, match="refer_hold"):  # a bad value is named by the config's own check
+        dagger.PolicyDriver(f"{ckpt}@refer_hold=sideways")
+    with pytest.raises(SystemExit) as err:
+        dagger.main(["--policy_path", f"{ckpt}@gtbox", "--output", str(tmp_path / "x")])
+    assert err.value.code == 2
+
+
 def test_off_centre_starts_reach_the_env_and_are_validated():
     from lerobot_refertrack.data.collect import make_runner
 

@@ -448,6 +448,10 @@ class RefertrackConfig(PreTrainedConfig):
     # target hidden, others in view) is weighted 1 + this: the closed-loop identity switches of DT and AT are
     # confident referrals to a distractor while the target is out of the catalog
     refer_absent_weight: float = 0.0
+    # (ours, training; 0 = off) the refer CE of rows labelled with a catalog row that the model itself answers with
+    # <NO_EXIST> (its argmax, detached) is weighted 1 + this: in closed loop the tiny policy refuses a visible target
+    # among look-alikes on about 4% of AT steps, and correcting those refusals alone is worth 25 SR points (README "AG")
+    refer_declined_weight: float = 0.0
     text_loss_weight: float = 1.0  # weight of CE(text), Refer-QA samples only
     # "sum_axes": squared errors summed over (x, y, theta), averaged over valid waypoints: the paper's and the
     # reference code's L_nav. "mean": also averaged over the 3 axes (a third of it; this repo's loss before issue 11).
@@ -622,6 +626,8 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError(f"planner_mode_loss_weight must be >= 0, got {self.planner_mode_loss_weight}")
         if not self.refer_absent_weight >= 0:  # NaN too
             raise ValueError(f"refer_absent_weight must be >= 0 (0 = off), got {self.refer_absent_weight}")
+        if not self.refer_declined_weight >= 0:  # NaN too
+            raise ValueError(f"refer_declined_weight must be >= 0 (0 = off), got {self.refer_declined_weight}")
         if self.aux_attribute_loss_weight < 0:
             raise ValueError(f"aux_attribute_loss_weight must be >= 0, got {self.aux_attribute_loss_weight}")
         if self.aux_attribute_loss_weight > 0 and self.catalog_appearance != "roi":

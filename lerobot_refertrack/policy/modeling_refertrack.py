@@ -614,6 +614,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             if cfg.refer_absent_weight > 0:  # <NO_EXIST> with people in view: the hidden target among others
                 absent = (out["slot_label"] == cfg.num_slots) & out["people_shown"]  # (B,)
                 ce = ce * (1.0 + cfg.refer_absent_weight * absent.float())
+            if cfg.refer_declined_weight > 0:  # a shown target the model itself answers with <NO_EXIST>
+                refused = out["refer_logits"].detach().argmax(-1) == cfg.num_slots  # (B,)
+                declined = (out["slot_label"] < cfg.num_slots) & refused  # (B,)
+                ce = ce * (1.0 + cfg.refer_declined_weight * declined.float())
             ce = ce.mean()
             loss = loss + cfg.refer_loss_weight * ce
             logs["loss_refer"] = ce.item()

@@ -31,6 +31,8 @@ CATALOG_TRACK_ID_KEY = "observation.catalog.track_id"  # (K,) int64: tracker ids
 TARGET_SLOT_KEY = "observation.target.slot"  # (1,) int64 label: the target's catalog row, or K for <NO_EXIST>
 TARGET_BOX_KEY = "observation.target.box"  # (4,) float32 label: the target's normalized box, zeros when not visible
 TARGET_ATTRS_KEY = "observation.target.attributes"  # (A,) int64 label: attribute class ids, -1 unknown
+TVBI_BOX_KEY = "observation.tvbi.box"  # (4,) float32 label: the box the driver's TVBI queue received at this frame,
+# zeros for none: a DAgger round's referred boxes (its closed-loop history), the target's box when the expert drives
 FREE_SPACE_KEY = "observation.free_space"  # (F,) float32 label, metres: free floor along each image column's
 # bearing (left to right) before a static obstacle, clipped at FREE_SPACE_RANGE_M; -1 = unknown (Refer-QA rows)
 SAMPLE_IS_QA_KEY = "observation.sample.is_qa"  # (1,) float32: 1 for a Refer-QA sample (no action loss), 0 for nav
@@ -53,11 +55,19 @@ UNNORMALIZED_KEYS: tuple[str, ...] = (
     TARGET_SLOT_KEY,
     TARGET_BOX_KEY,
     TARGET_ATTRS_KEY,
+    TVBI_BOX_KEY,
     FREE_SPACE_KEY,
     SAMPLE_IS_QA_KEY,
 )
 # Keys that only exist in datasets (labels). The policy must run without them.
-LABEL_KEYS: tuple[str, ...] = (TARGET_SLOT_KEY, TARGET_BOX_KEY, TARGET_ATTRS_KEY, FREE_SPACE_KEY, SAMPLE_IS_QA_KEY)
+LABEL_KEYS: tuple[str, ...] = (
+    TARGET_SLOT_KEY,
+    TARGET_BOX_KEY,
+    TARGET_ATTRS_KEY,
+    TVBI_BOX_KEY,
+    FREE_SPACE_KEY,
+    SAMPLE_IS_QA_KEY,
+)
 
 # Appearance attributes of a simulated person. Order is the order of TARGET_ATTRS_KEY; values are class ids.
 ATTRIBUTES: dict[str, tuple[str, ...]] = {
@@ -168,6 +178,7 @@ def dataset_features(num_slots: int, image_size: int, use_videos: bool = True) -
         TARGET_SLOT_KEY: {"dtype": "int64", "shape": (1,), "names": ["slot"]},
         TARGET_BOX_KEY: {"dtype": "float32", "shape": (4,), "names": list(BOX_NAMES)},
         TARGET_ATTRS_KEY: {"dtype": "int64", "shape": (len(ATTRIBUTES),), "names": list(ATTRIBUTE_NAMES)},
+        TVBI_BOX_KEY: {"dtype": "float32", "shape": (4,), "names": list(BOX_NAMES)},
         FREE_SPACE_KEY: {"dtype": "float32", "shape": (FREE_SPACE_COLUMNS,), "names": free_space_names()},
         SAMPLE_IS_QA_KEY: {"dtype": "float32", "shape": (1,), "names": ["is_qa"]},
         ACTION_KEY: {"dtype": "float32", "shape": (3,), "names": list(ACTION_NAMES)},

@@ -87,6 +87,7 @@ def make_schema_dataset(
                     schema.TARGET_SLOT_KEY: np.array([slot], np.int64),
                     schema.TARGET_BOX_KEY: box.astype(np.float32),
                     schema.TARGET_ATTRS_KEY: attrs,
+                    schema.TVBI_BOX_KEY: np.zeros(4, np.float32) if is_qa else box.astype(np.float32),
                     schema.FREE_SPACE_KEY: np.full(schema.FREE_SPACE_COLUMNS, -1.0 if is_qa else 2.0, np.float32),
                     schema.SAMPLE_IS_QA_KEY: np.array([float(is_qa)], np.float32),
                     schema.ACTION_KEY: action,

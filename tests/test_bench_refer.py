@@ -62,3 +62,26 @@ def test_the_distractor_mode_rewrites_described_nav_histories_only():
     assert same is batch and keep.all()
     none, _ = _with_history(batch, "no history", [False] * b)
     assert schema.TARGET_BOX_KEY not in none
+
+
+def test_the_drivers_queue_mode_measures_nav_frames_whose_queue_differs_from_the_labels():
+    from lerobot_refertrack import schema
+    from lerobot_refertrack.bench.refer import _with_history
+
+    b, t = 3, 3
+    labels = torch.tensor([0.4, 0.2, 0.6, 0.8]).expand(b, t, 4).clone()  # (B, T, 4) the target's track
+    queued = labels.clone()
+    queued[0, 1] = 0.0  # row 0: the driver refused the target one step
+    queued[2, 0] = torch.tensor([0.0, 0.2, 0.2, 0.8])  # row 2 is Refer-QA: never measured
+    batch = {
+        schema.CATALOG_VALID_KEY: torch.ones(b, t, 2),
+        schema.TARGET_BOX_KEY: labels,
+        schema.SAMPLE_IS_QA_KEY: torch.tensor([[0.0], [0.0], [1.0]]),
+    }
+    out, keep = _with_history(batch, "the driver's queue", [False] * b)
+    assert keep.tolist() == [False, False, False]  # no column: a dataset from before it, nothing measured
+    batch[schema.TVBI_BOX_KEY] = queued
+    out, keep = _with_history(batch, "the driver's queue", [False] * b)
+    assert keep.tolist() == [True, False, False]  # row 1's queue is the labels' track
+    torch.testing.assert_close(out[schema.TARGET_BOX_KEY][:, :-1], queued[:, :-1])
+    torch.testing.assert_close(out[schema.TARGET_BOX_KEY][:, -1], labels[:, -1])  # the current label is kept

@@ -64,6 +64,7 @@ def write_dataset(root: Path, bc: CacheBenchConfig, seed: int = 0) -> None:
                 schema.TARGET_SLOT_KEY: np.array([0], np.int64),
                 schema.TARGET_BOX_KEY: boxes[0],
                 schema.TARGET_ATTRS_KEY: np.full(len(schema.ATTRIBUTES), -1, np.int64),
+                schema.TVBI_BOX_KEY: boxes[0],
                 schema.FREE_SPACE_KEY: np.full(schema.FREE_SPACE_COLUMNS, -1, np.float32),
                 schema.SAMPLE_IS_QA_KEY: np.zeros(1, np.float32),
                 schema.ACTION_KEY: rng.normal(0, 0.3, size=3).astype(np.float32),

@@ -7,7 +7,10 @@ random frames, twice:
   instruction and the frame alone;
 - ``a distractor's track``: on navigation frames whose instruction describes the target, the history boxes of one
   distractor seen in the window (``policy.wrong_track.distractor_track``), as after an identity switch in closed
-  loop: the description must overrule the track. Frames without such a distractor are left out of this mode.
+  loop: the description must overrule the track. Frames without such a distractor are left out of this mode;
+- ``the driver's queue``: on a ``refertrack-dagger`` dataset, the boxes the driving checkpoint's TVBI queue held
+  (``schema.TVBI_BOX_KEY``: its own referrals, refusals and wrong ones), on the navigation frames where that queue
+  differs from the labels' history (the closed-loop histories a deployed policy refers from).
 Chance is choosing uniformly among the valid slots and ``<NO_EXIST>``. A model that is right with history and at
 chance without it tracks the previous box but does not ground the description; one that is right only when the target
 is the most central box has learned where the expert keeps the target, not who it is::
@@ -70,7 +73,7 @@ def _groups(
     return out
 
 
-HISTORY_MODES = ("history", "no history", "a distractor's track")
+HISTORY_MODES = ("history", "no history", "a distractor's track", "the driver's queue")
 
 
 def _with_history(batch: dict, mode: str, first_seen: list[bool]) -> tuple[dict, torch.Tensor]:
@@ -83,11 +86,17 @@ def _with_history(batch: dict, mode: str, first_seen: list[bool]) -> tuple[dict,
     if mode == "no history":
         return {key: v for key, v in batch.items() if key != schema.TARGET_BOX_KEY}, torch.ones(b, dtype=torch.bool)
     is_qa = batch[schema.SAMPLE_IS_QA_KEY].reshape(b, -1)[:, -1] > 0.5  # (B,)
+    window = batch[schema.TARGET_BOX_KEY].float()  # (B, T, 4)
+    if mode == "the driver's queue":
+        if schema.TVBI_BOX_KEY not in batch:  # a dataset from before the column: nothing to measure
+            return batch, torch.zeros(b, dtype=torch.bool)
+        queued = batch[schema.TVBI_BOX_KEY].float()[:, :-1]  # (B, T-1, 4)
+        differs = (queued - window[:, :-1]).abs().amax((1, 2)) > 1e-6  # (B,)
+        return {**batch, schema.TARGET_BOX_KEY: torch.cat([queued, window[:, -1:]], 1)}, (differs & ~is_qa).cpu()
     rows = ~is_qa & ~torch.tensor(first_seen, device=is_qa.device)
     slot = batch[schema.TARGET_SLOT_KEY].reshape(b, -1)[:, -1].long()  # (B,)
     cat, valid = batch[schema.CATALOG_BOXES_KEY].float(), batch[schema.CATALOG_VALID_KEY].float()  # (B, T, K, 4)
     boxes, swapped = distractor_track(cat, valid, batch[schema.CATALOG_TRACK_ID_KEY], slot, rows, 1.0)
-    window = batch[schema.TARGET_BOX_KEY].float()  # (B, T, 4)
     return {**batch, schema.TARGET_BOX_KEY: torch.cat([boxes, window[:, -1:]], 1)}, swapped.cpu()
 
 

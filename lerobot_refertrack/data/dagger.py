@@ -3,9 +3,10 @@
 Each episode runs on a training seed (``--seed_start`` sets them; use seeds the expert collection did not): the
 checkpoint's command is executed (the expert's with probability ``--expert_mix``, DAgger's beta), and every frame is
 written with the oracle's command as its action and the ground-truth target slot, box and attributes as its labels,
-in the same LeRobotDataset schema as ``refertrack-collect`` (it *is* ``refertrack-collect``'s machinery: chunked,
-staged and resumable; every episode is kept, failed ones included, since the states a failing policy visits are the
-ones to learn). ``--aggregate`` then merges this round with earlier datasets into ``<output>_agg``, the next round's
+and the box the checkpoint's TVBI queue received as ``schema.TVBI_BOX_KEY`` (its closed-loop history), in the same
+LeRobotDataset schema as ``refertrack-collect`` (it *is* ``refertrack-collect``'s machinery: chunked, staged and
+resumable; every episode is kept, failed ones included, since the states a failing policy visits are the ones to
+learn). ``--aggregate`` then merges this round with earlier datasets into ``<output>_agg``, the next round's
 training navigation data::
 
     refertrack-dagger --policy_path outputs/train/r0/checkpoints/last/pretrained_model --output outputs/data/dagger1 \\
@@ -54,6 +55,7 @@ class PolicyDriver:
         self.expert_mix, self.noise_std = float(expert_mix), np.asarray(noise_std, dtype=np.float64)
         self.policy_steps = 0  # steps whose executed command was the policy's (for the summary)
         self.steps = 0
+        self.tvbi_box: np.ndarray | None = None  # (4,) the box the policy's TVBI queue got last step (Driver)
 
     def reset(self, job: EpisodeJob) -> None:
         self.runner.reset()
@@ -62,6 +64,7 @@ class PolicyDriver:
         from lerobot_refertrack.rollout import batched
 
         actions, _ = self.runner.act(batched(obs), [instruction])  # the policy steps every frame (its memory)
+        self.tvbi_box = self.runner.policy.last_output["tvbi_box"][0].cpu().numpy().astype(np.float32)
         use_expert = (
             self.expert_mix > 0
             and np.random.default_rng([job.seed, job.index, step, BETA_STREAM]).uniform() < self.expert_mix

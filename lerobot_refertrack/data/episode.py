@@ -60,7 +60,10 @@ def attribute_ids(attributes: dict) -> np.ndarray:
 
 class Driver(Protocol):
     """What moves the robot while the expert labels: ``act`` returns the executed command (the label stays the
-    expert's ``expert_action``). None in ``EpisodeRunner`` = the expert drives."""
+    expert's ``expert_action``). None in ``EpisodeRunner`` = the expert drives. A driver that is a policy also sets
+    ``tvbi_box`` ((4,) normalized xyxy, zeros for ``<NO_EXIST>``) in ``act``: the box its TVBI queue received, which
+    ``schema.TVBI_BOX_KEY`` records; without it the column holds the target's box (the history a perfect referrer
+    would have)."""
 
     def reset(self, job: EpisodeJob) -> None: ...
 
@@ -190,6 +193,8 @@ class EpisodeRunner:
             if self.driver is not None:
                 executed = self.driver.act(obs, instruction, action, job, step)
                 expert.observe_executed(executed)
+            queued = getattr(self.driver, "tvbi_box", None)  # a policy driver's queue; else the ideal history, box
+            cols[schema.TVBI_BOX_KEY].append(np.asarray(box if queued is None else queued, dtype=np.float32))
             obs, _, terminated, truncated, info = env.step(executed)
             done = bool(terminated or truncated)
             step += 1

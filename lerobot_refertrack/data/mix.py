@@ -61,8 +61,9 @@ def schema_of(root: Path) -> tuple[int, int]:
     size = int(feats[schema.IMAGE_KEY]["shape"][0])
     problem = schema_mismatch(feats, schema.dataset_features(k, size))
     if problem:
-        old = schema.FREE_SPACE_KEY not in feats
-        hint = " (collected before the free-space label: collect it again with the same command)" if old else ""
+        old = schema.FREE_SPACE_KEY not in feats or schema.TVBI_BOX_KEY not in feats
+        hint = " (collected before the free-space or TVBI-box label: collect it again with the same command)"
+        hint = hint if old else ""
         raise ValueError(f"dataset {root} does not follow the refertrack schema: {problem}{hint}")
     return k, size
 

@@ -246,6 +246,7 @@ def qa_frames(composite: Composite, config: ReferQAConfig) -> list[dict]:
                 schema.TARGET_SLOT_KEY: np.array([q.slot], dtype=np.int64),
                 schema.TARGET_BOX_KEY: q.box,
                 schema.TARGET_ATTRS_KEY: np.asarray(q.attributes, dtype=np.int64),
+                schema.TVBI_BOX_KEY: np.zeros(4, dtype=np.float32),  # a still image has no history
                 # unknown: a still image has no floor plan
                 schema.FREE_SPACE_KEY: np.full(schema.FREE_SPACE_COLUMNS, -1, np.float32),
                 schema.SAMPLE_IS_QA_KEY: np.ones(1, dtype=np.float32),

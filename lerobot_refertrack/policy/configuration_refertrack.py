@@ -383,6 +383,11 @@ class RefertrackConfig(PreTrainedConfig):
     # whole TVBI history, the label kept on the target (policy/wrong_track.py): the identity switch of closed loop,
     # with the description to overrule it. Needs observation.catalog.track_id and task in the batch.
     wrong_track_prob: float = 0.0
+    # Closed-loop histories (ours; training, 0 = off): the share of navigation rows whose TVBI history is the
+    # driver's recorded queue (schema.TVBI_BOX_KEY: the boxes a refertrack-dagger checkpoint referred, with its
+    # refusals and its wrong referrals) instead of the target's labelled boxes, the label kept on the target. Rows
+    # the expert drove record the target's box there, so for them nothing changes.
+    driver_history_prob: float = 0.0
 
     # --- reference arithmetic vs our earlier choices (reference in paper, ours in tiny) ---
     token_vocabulary: str | None = (
@@ -595,6 +600,7 @@ class RefertrackConfig(PreTrainedConfig):
             "history_dropout",
             "refer_crop_prob",
             "wrong_track_prob",
+            "driver_history_prob",
             "state_dropout",
         ):
             if not 0.0 <= getattr(self, name) <= 1.0:
@@ -602,8 +608,9 @@ class RefertrackConfig(PreTrainedConfig):
         self._check_refer_crop()
         if self.track_cue and not self.use_tvbi:
             raise ValueError("track_cue=True needs use_tvbi=True: the cue compares the catalog with the TVBI boxes")
-        if self.wrong_track_prob > 0 and not self.use_tvbi:
-            raise ValueError(f"wrong_track_prob={self.wrong_track_prob} needs use_tvbi=True (it rewrites TVBI boxes)")
+        for name in ("wrong_track_prob", "driver_history_prob"):
+            if getattr(self, name) > 0 and not self.use_tvbi:
+                raise ValueError(f"{name}={getattr(self, name)} needs use_tvbi=True (it rewrites TVBI boxes)")
         if len(self.waypoint_scale) != 3 or min(self.waypoint_scale) <= 0:
             raise ValueError(f"waypoint_scale must be 3 positive numbers (x, y, theta), got {self.waypoint_scale}")
         if len(self.cnn_channels) != len(self.cnn_strides):

@@ -723,6 +723,19 @@ class RefertrackPolicy(PreTrainedPolicy):
         boxes, swapped = distractor_track(cat, valid, track_id, slot, rows & described, self.config.wrong_track_prob)
         return torch.where(swapped.view(-1, 1, 1), boxes, hist_boxes)
 
+    def _driver_history(self, batch: dict, hist_boxes: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """hist_boxes (B, H-1, 4) with ``driver_history_prob`` of ``rows`` (B,) reading the recorded driver's queue
+        (schema.TVBI_BOX_KEY) instead."""
+        if schema.TVBI_BOX_KEY not in batch:
+            raise ValueError(
+                f"driver_history_prob={self.config.driver_history_prob} needs {schema.TVBI_BOX_KEY!r} in the batch "
+                "(datasets collected before that column: collect them again)"
+            )
+        queued = self._window(batch, schema.TVBI_BOX_KEY, 1).float()[:, :-1]  # (B, H-1, 4)
+        check_finite(queued, schema.TVBI_BOX_KEY)
+        drawn = rows & (torch.rand(rows.shape, device=rows.device) < self.config.driver_history_prob)  # (B,)
+        return torch.where(drawn.view(-1, 1, 1), queued.to(hist_boxes.device), hist_boxes)
+
     def predict_window(self, batch: dict[str, torch.Tensor], teacher_slot: bool = True) -> dict[str, torch.Tensor]:
         """The batched pass over a training window. Slot in the action pass: the label (teacher forcing)."""
         cfg = self.config
@@ -783,6 +796,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             hist_boxes = box_window[:, :-1]  # (B, H-1, 4)
             if self.training and cfg.wrong_track_prob > 0:
                 hist_boxes = self._wrong_tracks(batch, hist_boxes, cat_all, valid_all, slot_label, ~is_qa)
+            if self.training and cfg.driver_history_prob > 0:
+                hist_boxes = self._driver_history(batch, hist_boxes, ~is_qa)
             pad = batch.get(f"{schema.TARGET_BOX_KEY}_is_pad", batch.get(f"{schema.IMAGE_KEY}_is_pad"))
             if pad is not None:
                 hist_boxes = hist_boxes.masked_fill(pad[:, :-1].bool().unsqueeze(-1), 0.0)
@@ -1044,6 +1059,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        self.last_output["tvbi_box"] = fifo_box  # (B, 4) what the queue received (schema.TVBI_BOX_KEY in DAgger)
         if scores is not None:  # planner_modes > 1: every plan, its score and the one sent
             self.last_output.update(plans=plans, plan_scores=scores, plan_sent=sent_plan)
         if gate_cos is not None:

@@ -41,6 +41,8 @@ def test_the_labels_stay_the_experts_whoever_drives():
     np.testing.assert_array_equal(actions, np.stack(driver.expert_actions).astype(np.float32))
     assert np.abs(actions).max() > 0.05  # the expert wanted to move
     assert np.abs(record.frames[schema.STATE_KEY]).max() < 1e-6  # and the robot never did
+    # a driver with no TVBI queue: the column holds the history a perfect referrer would have, the target's box
+    np.testing.assert_array_equal(record.frames[schema.TVBI_BOX_KEY], record.frames[schema.TARGET_BOX_KEY])
 
 
 def test_noisy_expert_is_seeded_and_validated():
@@ -71,8 +73,15 @@ def test_dagger_rounds_write_every_episode_and_aggregate(tmp_path):
     assert [o["env_seed"] for o in outcomes] == [500, 501]  # failed episodes are kept too
     ds = LeRobotDataset("local/r1", root=r1)
     assert ds.num_episodes == 2 and ds.num_frames == sum(o["length"] for o in outcomes)
-    slots = np.asarray(ds.hf_dataset.with_format("numpy")[schema.TARGET_SLOT_KEY]).reshape(-1)
+    cols = ds.hf_dataset.with_format("numpy")
+    slots = np.asarray(cols[schema.TARGET_SLOT_KEY]).reshape(-1)
     assert ((slots >= 0) & (slots <= 4)).all()
+    # the checkpoint's own queue: each frame's box is "not seen" (zeros) or one of that frame's catalog rows
+    queued = np.asarray(cols[schema.TVBI_BOX_KEY])[:, None, :]  # (N, 1, 4)
+    rows = np.asarray(cols[schema.CATALOG_BOXES_KEY]).reshape(len(slots), 4, 4)  # (N, K, 4)
+    valid = np.asarray(cols[schema.CATALOG_VALID_KEY]) > 0  # (N, K)
+    is_row = ((np.abs(rows - queued).max(-1) < 1e-6) & valid).any(-1)  # (N,)
+    assert (is_row | (queued[:, 0] == 0).all(-1)).all()
     r2 = tmp_path / "r2"
     dagger.main([*common, "--output", str(r2), "--seed_start", "600", "--expert_mix", "0.5", "--aggregate", str(r1)])
     agg = LeRobotDataset("local/agg", root=tmp_path / "r2_agg")

@@ -30,15 +30,16 @@ def test_draw_episodes_reaches_the_frame_count():
     assert draw_episodes(lengths, 0, rng) == []
 
 
-def test_a_dataset_from_before_the_free_space_label_is_refused_with_what_to_do(tmp_path):
+@pytest.mark.parametrize("label", [schema.FREE_SPACE_KEY, schema.TVBI_BOX_KEY])
+def test_a_dataset_from_before_a_label_column_is_refused_with_what_to_do(tmp_path, label):
     from lerobot_refertrack.data.dataset_io import INFO_FILE
     from lerobot_refertrack.data.mix import schema_of
 
     feats = {k: dict(v, shape=list(v["shape"])) for k, v in schema.dataset_features(K, SIZE).items()}
-    del feats[schema.FREE_SPACE_KEY]
+    del feats[label]
     (tmp_path / INFO_FILE).parent.mkdir(parents=True)
     (tmp_path / INFO_FILE).write_text(json.dumps({"features": feats}))
-    with pytest.raises(ValueError, match="'observation.free_space' is missing .*collect it again"):
+    with pytest.raises(ValueError, match=f"'{label}' is missing .*collect it again"):
         schema_of(tmp_path)
 
 

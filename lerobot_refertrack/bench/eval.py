@@ -18,8 +18,9 @@ Each method runs the packaged val suite of each split through ``sim.evaluate.run
 own end-of-episode metrics), with hooks that record, per step, who the method referred to (its catalog row matched
 against the ground-truth boxes of the frame). One output folder receives:
 
-- ``table.md``: SR / TR / CR per split and method, with the episode count and the standard error of SR, and the
-  failure breakdown per method (``failure_kind``: collision, never acquired, identity switch, lost);
+- ``table.md``: SR / TR / CR per split and method, with the episode count and the standard error of SR, the
+  failure breakdown per method (``failure_kind``: collision, never acquired, identity switch, lost), and each
+  later method's SR minus the first one's, paired by episode (``paired_sr``);
 - ``sr.png``: a bar chart of SR per split and method, with the standard error as error bars;
 - ``episodes.jsonl``: one line per episode (method, split, seed, instruction, SR / TR / CR, end reason, steps,
   referral counts, longest run on a distractor, failure kind);
@@ -262,6 +263,22 @@ def sr_standard_error(result: BenchResult) -> float:
     """The standard error of SR in points: sqrt(p (1 - p) / n) * 100."""
     p = result.sr / 100.0
     return 100.0 * math.sqrt(max(p * (1.0 - p), 0.0) / result.episodes)
+
+
+def paired_sr(rows: list[dict], method: str, control: str, split: str) -> tuple[float, float, int] | None:
+    """SR of ``method`` minus ``control`` on the episodes (seeds) of ``split`` that both ran: (mean difference in
+    points, its standard error sqrt(var(d) / n) with var's n - 1 divisor, n). None when fewer than 2 are shared.
+    Both methods see the same episode per seed, so the pairing removes the spread between episodes."""
+
+    def by_seed(name: str) -> dict:
+        return {r["seed"]: r["sr"] for r in rows if r["method"] == name and r["split"] == split}
+
+    a, b = by_seed(method), by_seed(control)
+    seeds = sorted(set(a) & set(b))
+    if len(seeds) < 2:
+        return None
+    d = 100.0 * (np.array([a[s] for s in seeds]) - np.array([b[s] for s in seeds]))  # (n,) points
+    return float(d.mean()), float(d.std(ddof=1) / math.sqrt(len(d))), len(d)
 
 
 @dataclass
@@ -589,6 +606,18 @@ def results_table(rows: list[dict], config: EvalConfig) -> str:
             if sel:
                 counts = [sum(r.get("switch_cause") == c for r in sel) for c in causes]
                 lines.append(f"| {m} | {s} | " + " | ".join(str(c) for c in counts) + " |")
+    paired = [(m, s, paired_sr(rows, m, methods[0], s)) for m in methods[1:] for s in splits]
+    paired = [(m, s, p) for m, s, p in paired if p is not None]
+    if paired:
+        lines += [
+            "",
+            f"SR minus `{methods[0]}`'s on the same episodes (paired by seed; ± the standard error of the mean "
+            "difference):",
+            "",
+            "| Method | Split | paired SR difference | n |",
+            "|---|---|---|---|",
+        ]
+        lines += [f"| {m} | {s} | {p[0]:+.1f} ± {p[1]:.1f} | {p[2]} |" for m, s, p in paired]
     return "\n".join(lines) + "\n"
 
 

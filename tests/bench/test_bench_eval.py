@@ -127,6 +127,21 @@ def test_table_states_episodes_and_failures():
     rows[1]["switch_cause"] = "person"
     table = bench_eval.results_table(rows, cfg)
     assert "| a | DT | 0 | 0 | 0 | 1 | 0 |" in table  # the switch episode under "person"
+    assert "paired" not in table  # one method: nothing to pair
+
+
+def test_paired_sr_matches_seeds():
+    cfg = bench_eval.EvalConfig(splits=["DT"])
+    base = {"split": "DT", "tr": 0.5, "cr": 0.0, "failure": None, "steps": 10}
+    a = [1.0, 0.0, 1.0, 0.0]
+    b = [1.0, 1.0, 1.0, 0.0, 1.0]  # seed 4 has no partner in a: left out of the pairing
+    rows = [{**base, "method": "a", "seed": i, "sr": v} for i, v in enumerate(a)]
+    rows += [{**base, "method": "b", "seed": i, "sr": v} for i, v in enumerate(b)]
+    mean, se, n = bench_eval.paired_sr(rows, "b", "a", "DT")
+    assert (n, mean) == (4, 25.0)  # d = 0, +100, 0, 0
+    assert se == pytest.approx(100.0 * 0.5 / 2.0)  # std(d, ddof=1) = 50 points, / sqrt(4)
+    assert bench_eval.paired_sr(rows, "b", "a", "AT") is None
+    assert "| b | DT | +25.0 ± 25.0 | 4 |" in bench_eval.results_table(rows, cfg)
 
 
 def test_one_short_run_of_every_kind_of_method(tmp_path):

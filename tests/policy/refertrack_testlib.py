@@ -182,3 +182,20 @@ def by_path_config(root, **overrides) -> RefertrackConfig:
         aux_attribute_loss_weight=0.0,
     )
     return tiny_config(**{**base, **overrides})
+
+
+def history_boxes(policy, batch: dict) -> torch.Tensor:
+    """The TVBI boxes ``predict_window`` hands to the prefix, (B, H-1, 4)."""
+    seen = {}
+    prefix = policy._prefix
+
+    def spy(*args, **kwargs):
+        seen["boxes"] = args[7]  # hist_boxes (B, H-1, 4)
+        return prefix(*args, **kwargs)
+
+    policy._prefix = spy
+    try:
+        policy.predict_window(batch)
+    finally:
+        policy._prefix = prefix
+    return seen["boxes"]

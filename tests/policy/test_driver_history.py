@@ -4,7 +4,7 @@ Only in training, never on Refer-QA rows, and a batch without the column is refu
 
 import pytest
 import torch
-from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch
+from refertrack_testlib import INSTRUCTIONS, episode, history_boxes, tiny_config, window_batch
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy import RefertrackPolicy
@@ -21,33 +21,18 @@ def _batch(n: int) -> dict:
     return batch
 
 
-def _history_boxes(policy: RefertrackPolicy, batch: dict) -> torch.Tensor:
-    """The TVBI boxes predict_window hands to the prefix, (B, H-1, 4)."""
-    seen = {}
-    prefix = policy._prefix
-
-    def spy(*args, **kwargs):
-        seen["boxes"] = args[7]
-        return prefix(*args, **kwargs)
-
-    policy._prefix = spy
-    policy.predict_window(batch)
-    policy._prefix = prefix
-    return seen["boxes"]
-
-
 def test_drawn_rows_read_the_drivers_queue_and_refer_qa_rows_never_do():
     torch.manual_seed(0)
     batch = _batch(8)
     batch[schema.SAMPLE_IS_QA_KEY] = (torch.arange(8) >= 4).float().view(8, 1, 1).expand(8, 4, 1)  # 4 Refer-QA rows
     base = tiny_config(num_slots=K, wrong_target_rate=0.0, history_dropout=0.0)
-    labels = _history_boxes(RefertrackPolicy(base).train(), batch)
+    labels = history_boxes(RefertrackPolicy(base).train(), batch)
     policy = RefertrackPolicy(tiny_config(num_slots=K, wrong_target_rate=0.0, driver_history_prob=1.0)).train()
-    hist = _history_boxes(policy, batch)
+    hist = history_boxes(policy, batch)
     torch.testing.assert_close(hist[:4], batch[schema.TVBI_BOX_KEY][:4, :-1])  # (4, H-1, 4): the queue, not labels
     assert not torch.allclose(hist[:4], labels[:4])
     assert (hist[4:] == 0).all()
-    assert _history_boxes(policy.eval(), batch).equal(labels)  # evaluation never rewrites the history
+    assert history_boxes(policy.eval(), batch).equal(labels)  # evaluation never rewrites the history
     loss, logs = policy.train().forward(batch)  # the label stays the target's
     assert torch.isfinite(loss) and logs["loss_refer"] > 0
 
@@ -56,7 +41,7 @@ def test_a_share_of_the_rows_is_drawn():
     torch.manual_seed(1)
     batch = _batch(64)
     policy = RefertrackPolicy(tiny_config(num_slots=K, wrong_target_rate=0.0, driver_history_prob=0.5)).train()
-    hist = _history_boxes(policy, batch)
+    hist = history_boxes(policy, batch)
     drawn = (hist == batch[schema.TVBI_BOX_KEY][:, :-1]).flatten(1).all(-1)  # (B,)
     assert 16 <= int(drawn.sum()) <= 48
 

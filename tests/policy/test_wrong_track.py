@@ -4,7 +4,7 @@ describe their target are touched, only in training, and a batch without the tra
 
 import pytest
 import torch
-from refertrack_testlib import INSTRUCTIONS, episode, tiny_config, window_batch
+from refertrack_testlib import INSTRUCTIONS, episode, history_boxes, tiny_config, window_batch
 
 from lerobot_refertrack import schema
 from lerobot_refertrack.policy import RefertrackPolicy
@@ -72,31 +72,16 @@ def _batch(task: list[str]) -> dict:
     return batch
 
 
-def _history_boxes(policy: RefertrackPolicy, batch: dict) -> torch.Tensor:
-    """The TVBI boxes predict_window hands to the prefix."""
-    seen = {}
-    prefix = policy._prefix
-
-    def spy(*args, **kwargs):
-        seen["boxes"] = args[7]  # hist_boxes (B, H-1, 4)
-        return prefix(*args, **kwargs)
-
-    policy._prefix = spy
-    policy.predict_window(batch)
-    policy._prefix = prefix
-    return seen["boxes"]
-
-
 def test_only_described_rows_get_a_distractor_and_only_in_training():
     torch.manual_seed(0)
     task = [INSTRUCTIONS[0]] * 6 + [INSTRUCTIONS[1]] * 6  # described, then "the first person you see"
     batch = _batch(task)
-    labels = _history_boxes(RefertrackPolicy(tiny_config(num_slots=K, wrong_target_rate=0.0)).train(), batch)
+    labels = history_boxes(RefertrackPolicy(tiny_config(num_slots=K, wrong_target_rate=0.0)).train(), batch)
     policy = RefertrackPolicy(tiny_config(num_slots=K, wrong_target_rate=0.0, wrong_track_prob=1.0)).train()
-    hist = _history_boxes(policy, batch)
+    hist = history_boxes(policy, batch)
     changed = (hist != labels).flatten(1).any(-1)  # (B,)
     assert changed[:6].any() and not changed[6:].any()
-    assert _history_boxes(policy.eval(), batch).equal(labels)  # evaluation never rewrites the history
+    assert history_boxes(policy.eval(), batch).equal(labels)  # evaluation never rewrites the history
     loss, logs = policy.train().forward(batch)  # the label stays the target's: the loss is the usual one
     assert torch.isfinite(loss) and logs["loss_refer"] > 0
 

@@ -47,18 +47,6 @@ ACTION_UNITS: tuple[str, ...] = ("m/s", "m/s", "rad/s")
 STATE_NAMES: tuple[str, ...] = ("x.vel", "y.vel", "omega.vel")
 BOX_NAMES: tuple[str, ...] = ("x1", "y1", "x2", "y2")
 
-# Keys that carry geometry, masks, ids or labels: never mean/std-normalized.
-UNNORMALIZED_KEYS: tuple[str, ...] = (
-    CATALOG_BOXES_KEY,
-    CATALOG_VALID_KEY,
-    CATALOG_TRACK_ID_KEY,
-    TARGET_SLOT_KEY,
-    TARGET_BOX_KEY,
-    TARGET_ATTRS_KEY,
-    TVBI_BOX_KEY,
-    FREE_SPACE_KEY,
-    SAMPLE_IS_QA_KEY,
-)
 # Keys that only exist in datasets (labels). The policy must run without them.
 LABEL_KEYS: tuple[str, ...] = (
     TARGET_SLOT_KEY,
@@ -68,6 +56,8 @@ LABEL_KEYS: tuple[str, ...] = (
     FREE_SPACE_KEY,
     SAMPLE_IS_QA_KEY,
 )
+# Keys that carry geometry, masks, ids or labels: never mean/std-normalized.
+UNNORMALIZED_KEYS: tuple[str, ...] = (CATALOG_BOXES_KEY, CATALOG_VALID_KEY, CATALOG_TRACK_ID_KEY, *LABEL_KEYS)
 
 # Appearance attributes of a simulated person. Order is the order of TARGET_ATTRS_KEY; values are class ids.
 ATTRIBUTES: dict[str, tuple[str, ...]] = {

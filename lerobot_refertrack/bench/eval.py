@@ -86,6 +86,7 @@ EVAL_SWITCHES = {
     "refer_switch_delay_steps": int,  # > 0: no change of track for this many steps after the last one vanished
     "refer_from": str,  # "ground_truth": the policy's waypoints with the right referral (the env exposes the target)
     "refer_fix": str,  # with refer_from=ground_truth: the wrong referrals it corrects ("declined", "other_shown", ...)
+    "refer_override_scope": str,  # "plan": the hold / correction steers the waypoints only, not the referral or queue
     "stall_backout_steps": int,  # > 0: back out of what holds the base (stall.py), with these two of its fields
     "stall_detect_steps": int,
     "stall_backout_speed": float,

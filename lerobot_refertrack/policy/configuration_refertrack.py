@@ -54,6 +54,7 @@ HISTORY_BOX_PADDINGS = ("earliest", "zero")
 TVBI_BOXES = ("referred", "ground_truth")
 REFER_FROM = ("model", "ground_truth")  # RefertrackConfig.refer_from
 REFER_HOLDS = ("off", "track", "motion")  # RefertrackConfig.refer_hold
+OVERRIDE_SCOPES = ("referral", "plan")  # RefertrackConfig.refer_override_scope
 # the kinds of wrong referral refer_from='ground_truth' corrects (RefertrackConfig.refer_fix, "+"-joined):
 # <NO_EXIST> while the target is in a row, another row while it is in one, a row while it is in none
 REFER_ERRORS = ("declined", "other_shown", "other_hidden")
@@ -335,6 +336,11 @@ class RefertrackConfig(PreTrainedConfig):
     # REFER_ERRORS; the model's own referral, after the checks above, stays otherwise): all three = always the true
     # row; e.g. "declined" alone measures what the model's refusals of a visible target cost.
     refer_fix: str = "declined+other_shown+other_hidden"
+    # what refer_hold and refer_from='ground_truth' move (ours; evaluation and deployment only): "referral" = the
+    # referral itself (the reported slot, the TVBI queue and the waypoints' answer token); "plan" = only the answer
+    # token the waypoints are planned on: the reported referral and the TVBI queue keep the model's own answer, so a
+    # held or corrected row steers the base without entering the box history that later referrals read.
+    refer_override_scope: str = "referral"
     # stall recovery (ours; evaluation and deployment only, lerobot_refertrack/stall.py): after stall_detect_steps
     # steps of a forward command (> stall_command_min m/s) with no measured forward motion (< stall_speed_max m/s, from
     # observation.state), the next stall_backout_steps commands back out at stall_backout_speed m/s, the policy's yaw
@@ -790,6 +796,15 @@ class RefertrackConfig(PreTrainedConfig):
             raise ValueError("refer_from='ground_truth' needs use_refer_cot=True: nothing is referred without it")
         if self.refer_fix_kinds() != set(REFER_ERRORS) and self.refer_from != "ground_truth":
             raise ValueError(f"refer_fix={self.refer_fix!r} corrects referrals: it needs refer_from='ground_truth'")
+        if self.refer_override_scope not in OVERRIDE_SCOPES:
+            raise ValueError(
+                f"refer_override_scope must be one of {list(OVERRIDE_SCOPES)}, got {self.refer_override_scope!r}"
+            )
+        if self.refer_override_scope != "referral" and self.refer_hold == "off" and self.refer_from == "model":
+            raise ValueError(
+                f"refer_override_scope={self.refer_override_scope!r} scopes refer_hold or refer_from='ground_truth': "
+                "it needs one of them on"
+            )
         self.stall_recovery()  # raises on a bad stall_* value
         self.steering()  # raises on a bad steer_* value
         self.floor_scan()  # raises on a bad floor_* value

@@ -889,13 +889,13 @@ class RefertrackPolicy(PreTrainedPolicy):
         cmd = first_command(waypoints, cfg.dt, cfg.waypoint_steps, cfg.command_horizon)  # (B, 3)
         cmd = cmd.masked_fill(stop[:, None], 0.0)
         if cfg.refer_centre_gain > 0:  # servo the referred box towards the image centre (IBVS's yaw law)
-            box = self.last_output["box"]  # (B, 4) normalized xyxy
-            referred = self.last_output["slot"] < cfg.num_slots  # (B,) not <NO_EXIST>
+            box = self.last_output["plan_box"]  # (B, 4) normalized xyxy
+            referred = self.last_output["plan_slot"] < cfg.num_slots  # (B,) not <NO_EXIST>
             bearing = ((box[:, 0] + box[:, 2]) / 2 - 0.5) * math.radians(cfg.free_space_hfov_deg)  # (B,) rad, + right
             servo = -cfg.refer_centre_gain * bearing  # (B,) rad/s
             base = cmd[:, 2] if cfg.refer_centre_mode == "add" else torch.zeros_like(cmd[:, 2])  # "replace": servo
             cmd[:, 2] = torch.where(referred, base + servo, cmd[:, 2])
-        nobody = (self.last_output["slot"] == cfg.num_slots) & cfg.use_refer_cot  # (B,) <NO_EXIST>
+        nobody = (self.last_output["plan_slot"] == cfg.num_slots) & cfg.use_refer_cot  # (B,) planned on <NO_EXIST>
         if cfg.fallback_turn_rate > 0:  # search: turn towards the side the target was last seen on
             side = torch.sign(0.5 - self.last_seen_cx).nan_to_num(0.0)  # (B,) +1 left (wz > 0), 0 never seen
             cmd[:, 2] = torch.where(nobody & (side != 0), cfg.fallback_turn_rate * side, cmd[:, 2])
@@ -1024,15 +1024,20 @@ class RefertrackPolicy(PreTrainedPolicy):
             logits, reid_cos = self._reid_bonus(self._track_bonus(logits, track_ids, valid), roi, valid)
             logits, motion = self._motion_bonus(logits, cat, valid)
             logits = torch.cat([logits[:, :k], logits[:, k:] + cfg.refer_none_bias], dim=1)  # <NO_EXIST> offset
-            slot = self._hold(logits.argmax(-1), track_ids, valid, motion)
+            plan_only = cfg.refer_override_scope == "plan"  # the hold / correction moves the waypoints' answer only
+            slot = logits.argmax(-1) if plan_only else self._hold(logits.argmax(-1), track_ids, valid, motion)
             slot, gate_cos = self._appearance_gate(slot, roi, track_ids)
             slot = self._switch_delay(slot, track_ids, valid)
+            plan_slot = self._hold(slot, track_ids, valid, motion) if plan_only else slot  # (B,) what is planned on
             if cfg.refer_from == "ground_truth":
-                slot = self._fixed_slot(slot, self._true_slot(true_box, cat, valid))
-            box = self._chosen(cat * valid.unsqueeze(-1), slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
+                plan_slot = self._fixed_slot(plan_slot, self._true_slot(true_box, cat, valid))
+                slot = slot if plan_only else plan_slot
+            rows = cat * valid.unsqueeze(-1)  # (B, K, 4), zeros for padding
+            box = self._chosen(rows, slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
+            plan_box = self._chosen(rows, plan_slot)  # (B, 4) the row the waypoints are planned on
             if self.motion is not None:
                 self.motion.update(slot < k, box)
-            answer = self._answer(slot, box, roi, state)  # (B, 3, D)
+            answer = self._answer(plan_slot, plan_box, roi, state)  # (B, 3, D)
             mask2 = torch.cat([mask, torch.ones(b, 3, dtype=mask.dtype, device=dev)], dim=1)
             if cfg.use_kv_cache:  # pass 2: only the 3 new tokens on the cached prefix
                 pos2 = positions[:, -1:] + torch.arange(1, 4, device=dev)
@@ -1040,7 +1045,7 @@ class RefertrackPolicy(PreTrainedPolicy):
             else:  # full recompute of prefix + answer
                 full = torch.cat([embeds, answer], dim=1)
                 h2, _ = self._llm(full, mask2, self._positions(mask2))
-            plans, scores = self._plans(h2[:, -1], box, free)  # (B, K, M, 3), (B, K) or None
+            plans, scores = self._plans(h2[:, -1], plan_box, free)  # (B, K, M, 3), (B, K) or None
         else:
             hidden, _ = self._llm(self._add_to_last(embeds, state), mask, positions)
             plans, scores = self._plans(hidden[:, -1], None, free)  # (B, K, M, 3), (B, K) or None
@@ -1048,9 +1053,10 @@ class RefertrackPolicy(PreTrainedPolicy):
             slot = torch.full((b,), k, dtype=torch.long, device=dev)
             box = batch.get(schema.TARGET_BOX_KEY)  # oracle boxes if given, else "not seen"
             box = torch.zeros(b, 4, device=dev) if box is None else box.float().to(dev).view(b, 4)
+            plan_slot, plan_box = slot, box
         sent_plan = self._sent_plan(plans, scores)  # (B,)
         waypoints = pick_plan(plans, sent_plan)  # (B, M, 3)
-        stop = (slot == k) & cfg.fallback_stop & cfg.use_refer_cot
+        stop = (plan_slot == k) & cfg.fallback_stop & cfg.use_refer_cot  # nobody to plan on
         # the ablation "TVBI from ground-truth boxes": the FIFO gets the target's true box, not the referred row
         fifo_box = true_box if cfg.tvbi_boxes == "ground_truth" else box  # (B, 4), zeros for not seen / <NO_EXIST>
         self.memory.push(coarse_now, fifo_box, images)
@@ -1059,6 +1065,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             self.last_seen_cx = torch.full_like(cx, float("nan"))
         self.last_seen_cx = torch.where(slot < k, cx, self.last_seen_cx)  # (B,) kept through <NO_EXIST>
         self.last_output = {"slot": slot, "box": box, "waypoints": waypoints, "refer_logits": logits, "stop": stop}
+        # (B,), (B, 4): the row the waypoints were planned on, and its box (the referral's unless refer_override_scope)
+        self.last_output.update(plan_slot=plan_slot, plan_box=plan_box)
         self.last_output["tvbi_box"] = fifo_box  # (B, 4) what the queue received (schema.TVBI_BOX_KEY in DAgger)
         if scores is not None:  # planner_modes > 1: every plan, its score and the one sent
             self.last_output.update(plans=plans, plan_scores=scores, plan_sent=sent_plan)

@@ -1,6 +1,6 @@
 """refer_from='ground_truth': select_action refers to the catalog row equal to observation.target.box (<NO_EXIST>
 when it is zeros), whatever the logits say, and its waypoints and TVBI follow that row; refer_fix limits that to the
-named kinds of wrong referral; bad uses are refused."""
+named kinds of wrong referral, and refer_override_scope='plan' to the waypoints; bad uses are refused."""
 
 import pytest
 import torch
@@ -89,6 +89,22 @@ def test_refer_fix_leaves_the_models_referral_in_closed_loop():
     assert torch.equal(shown.last_output["slot"], other)
 
 
+def test_plan_scope_steers_the_waypoints_on_the_true_row_and_keeps_the_models_referral():
+    ep = episode(0, 2, B, K, n_valid=K)
+    plain, wanted, truth = _other_row(ep)
+    forced = _policy("ground_truth")
+    forced.select_action(_obs(ep, 0, truth))
+    planned = _policy("ground_truth", refer_override_scope="plan")
+    planned.select_action(_obs(ep, 0, truth))
+    out = planned.last_output
+    assert torch.equal(out["slot"], plain.last_output["slot"])  # the reported referral: the model's
+    assert torch.equal(out["tvbi_box"], plain.last_output["box"])  # and so the TVBI queue's box
+    assert torch.equal(out["plan_slot"], wanted)
+    assert torch.equal(out["plan_box"], truth)
+    assert torch.allclose(out["waypoints"], forced.last_output["waypoints"])  # planned on the true row
+    assert not torch.allclose(out["waypoints"], plain.last_output["waypoints"])
+
+
 def test_a_missing_target_box_or_no_refer_cot_is_refused():
     ep = episode(1, 1, B, K, n_valid=K)
     with pytest.raises(ValueError, match="expose_target_box"):
@@ -101,6 +117,10 @@ def test_a_missing_target_box_or_no_refer_cot_is_refused():
         tiny_config(refer_from="ground_truth", refer_fix="declined+hidden")
     with pytest.raises(ValueError, match="needs refer_from='ground_truth'"):
         tiny_config(refer_fix="declined")
+    with pytest.raises(ValueError, match="refer_override_scope must be one of"):
+        tiny_config(refer_from="ground_truth", refer_override_scope="queue")
+    with pytest.raises(ValueError, match="it needs one of them on"):
+        tiny_config(refer_override_scope="plan")
 
 
 def test_the_bench_switch_names_the_row(tmp_path):

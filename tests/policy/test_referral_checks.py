@@ -284,9 +284,9 @@ def test_switch_delay_needs_tracker_ids_and_a_sane_value():
         policy.select_action(_obs(episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, track_ids=False))
 
 
-def _held_rollout(monkeypatch, steps: list[dict], **fields) -> list[list[int]]:
-    """The policy's referred slots over steps given as observation overrides, with refer logits fixed to row 2 on
-    the first step and <NO_EXIST> after it (so every later referral is the hold's)."""
+def _held_rollout(monkeypatch, steps: list[dict], key: str = "slot", **fields) -> list[list[int]]:
+    """The policy's referred slots (last_output[key]) over steps given as observation overrides, with refer logits
+    fixed to row 2 on the first step and <NO_EXIST> after it (so every later referral is the hold's)."""
     first = torch.tensor([0.0, 0.0, 5.0, 0.0, 0.0]).expand(B, -1)  # (B, K+1): rows 0..3, <NO_EXIST>
     later = torch.tensor([0.0, 0.0, 0.0, 0.0, 5.0]).expand(B, -1)
     calls = iter([first] + [later] * (len(steps) - 1))
@@ -297,7 +297,7 @@ def _held_rollout(monkeypatch, steps: list[dict], **fields) -> list[list[int]]:
     ep, slots = episode(0, len(steps), B, NUM_SLOTS, n_valid=NUM_SLOTS), []
     for t, overrides in enumerate(steps):
         policy.select_action({**_obs(ep, t), **overrides})
-        slots.append(policy.last_output["slot"].tolist())
+        slots.append(policy.last_output[key].tolist())
     return slots
 
 
@@ -308,6 +308,11 @@ def test_hold_track_keeps_a_declined_referral_on_the_last_referred_track(monkeyp
     steps = [{schema.CATALOG_TRACK_ID_KEY: t} for t in (ids, moved, gone)]
     assert _held_rollout(monkeypatch, steps, refer_hold="track") == [[2, 2], [0, 3], [NUM_SLOTS, NUM_SLOTS]]
     assert _held_rollout(monkeypatch, steps) == [[2, 2], [NUM_SLOTS] * B, [NUM_SLOTS] * B]  # off: the answer
+    plan = dict(refer_hold="track", refer_override_scope="plan")  # the hold moves only what is planned on
+    assert _held_rollout(monkeypatch, steps, **plan) == [[2, 2], [NUM_SLOTS] * B, [NUM_SLOTS] * B]
+    assert _held_rollout(monkeypatch, steps, key="plan_slot", **plan) == [[2, 2], [0, 3], [NUM_SLOTS] * B]
+    queued = _held_rollout(monkeypatch, steps, key="tvbi_box", **plan)
+    assert all(sum(queued[t][i]) == 0 for t in (1, 2) for i in range(B))  # the queue kept the refusals' zeros
     with pytest.raises(ValueError, match="refer_hold='track' needs the tracker ids"):
         _held_rollout(monkeypatch, [{}, {schema.CATALOG_TRACK_ID_KEY: None}], refer_hold="track")
 

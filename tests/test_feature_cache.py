@@ -141,8 +141,10 @@ def test_cli_builds_from_a_train_config_with_overrides(setup, tmp_path, capsys):
     main(args + [f"--policy.{k}={v}" for k, v in over.items()])
     summary = json.loads(capsys.readouterr().out)
     assert summary["num_frames"] == summary["encoded_now"] > 0
-    np.testing.assert_array_equal(
-        np.load(out / FEATURES_DIR / FINE_FILE), np.load(tmp / "cache" / FEATURES_DIR / FINE_FILE)
+    # the same config gives the same features; not bit for bit, as a busy CPU changes torch's reduction order (3
+    # elements in 16,128 differed by 3e-8 when an evaluation ran beside the test), while another config differs by O(1)
+    np.testing.assert_allclose(
+        np.load(out / FEATURES_DIR / FINE_FILE), np.load(tmp / "cache" / FEATURES_DIR / FINE_FILE), rtol=0, atol=1e-6
     )
 
 

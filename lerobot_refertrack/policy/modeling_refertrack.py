@@ -1031,7 +1031,8 @@ class RefertrackPolicy(PreTrainedPolicy):
             plan_slot = self._hold(slot, track_ids, valid, motion) if plan_only else slot  # (B,) what is planned on
             if cfg.refer_from == "ground_truth":
                 plan_slot = self._fixed_slot(plan_slot, self._true_slot(true_box, cat, valid))
-                slot = slot if plan_only else plan_slot
+                if not plan_only:  # the correction is the referral too
+                    slot = plan_slot
             rows = cat * valid.unsqueeze(-1)  # (B, K, 4), zeros for padding
             box = self._chosen(rows, slot)  # (B, 4) the referred row, zeros for <NO_EXIST>
             plan_box = self._chosen(rows, plan_slot)  # (B, 4) the row the waypoints are planned on

@@ -284,9 +284,10 @@ def test_switch_delay_needs_tracker_ids_and_a_sane_value():
         policy.select_action(_obs(episode(0, 1, B, NUM_SLOTS, n_valid=NUM_SLOTS), 0, track_ids=False))
 
 
-def _held_rollout(monkeypatch, steps: list[dict], key: str = "slot", **fields) -> list[list[int]]:
-    """The policy's referred slots (last_output[key]) over steps given as observation overrides, with refer logits
-    fixed to row 2 on the first step and <NO_EXIST> after it (so every later referral is the hold's)."""
+def _held_rollout(monkeypatch, steps: list[dict], key: str = "slot", **fields) -> list[list]:
+    """The policy's last_output[key] per step (the referred slots by default; "tvbi_box" gives boxes) over steps given
+    as observation overrides, with refer logits fixed to row 2 on the first step and <NO_EXIST> after it (so every
+    later referral is the hold's)."""
     first = torch.tensor([0.0, 0.0, 5.0, 0.0, 0.0]).expand(B, -1)  # (B, K+1): rows 0..3, <NO_EXIST>
     later = torch.tensor([0.0, 0.0, 0.0, 0.0, 5.0]).expand(B, -1)
     calls = iter([first] + [later] * (len(steps) - 1))
